@@ -1,0 +1,455 @@
+"""The restoration grid: one OpenDSS engine built from a feeder spec, evaluated per breaker state.
+
+Islanded model (see ``feeders/*.yaml`` for the choices per case):
+- After the outage the substation is disconnected and every breaker is open.
+- In each electrical island the largest grid-forming DER is the voltage reference (a stiff
+  ``Vsource`` behind an ideal switch); every other DER in the island is a PQ ``Generator``
+  that takes its kW-rating share of the island's demand (droop-equivalent sharing), found by a
+  short fixed-point iteration on the reference unit's output.
+- Islands without a grid-forming DER stay dead. Loads behind no breaker stay de-energized.
+- Regulator taps and capacitor controls are held static (``controlmode=off``) so a breaker state
+  fully determines the power flow, which is what makes the per-state cache exact.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import opendssdirect
+from networkx.utils import UnionFind
+
+from .feeders import ensure_feeder, feeder_root
+from .spec import FeederSpec, SpecError, load_spec
+
+_CWD_LOCK = threading.Lock()  # OpenDSS `compile` moves the process-wide cwd
+DISPATCH_ROUNDS = 8
+
+
+@dataclass(frozen=True)
+class GridResult:
+    """Everything one breaker state does to the feeder, read from one OpenDSS solve."""
+
+    state: tuple[int, ...]
+    converged: bool
+    feasible: bool
+    violations: tuple[str, ...]
+    restored_kw: float  # served, from OpenDSS (generation minus losses)
+    restored_weighted: float  # the paper's objective: sum of rated kW x weight of energized loads
+    restored_rated_kw: float  # rated kW of energized loads, unweighted
+    losses_kw: float
+    der_kw: tuple[float, ...]  # per DER, spec order
+    der_kvar: tuple[float, ...]
+    v_min: float  # over energized nodes, pu
+    v_max: float
+    max_line_loading: float  # percent of the rating the limits use
+    max_transformer_loading: float
+    energized_loads: tuple[str, ...]
+
+
+class RestorationGrid:
+    """A feeder spec compiled into its own OpenDSS engine (engines cannot be pickled or shared)."""
+
+    def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,
+                 verify_feeders: bool = True, coupling: str | None = None, cache_size: int = 1 << 16):
+        spec = spec if isinstance(spec, FeederSpec) else load_spec(spec)
+        self.spec = spec.with_coupling(coupling) if coupling else spec
+        folder = ensure_feeder(self.spec.feeder_dir, feeders_root, verify_files=verify_feeders)
+        self.dss = opendssdirect.NewContext()
+        self._compile(folder.parent / self.spec.master)
+        self._build()
+        self._applied = [None] * len(self.breaker_names)
+        self._applied_gfm: dict[str, bool] = {}
+        self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._solve)
+        self.post_outage_state = (0,) * len(self.breaker_names)
+        self.reset()
+
+    # ------------------------------------------------------------------ build
+    def _cmd(self, command: str) -> str:
+        return self.dss.Text.Command(command) or ""
+
+    def _error(self, key: str, message: str) -> SpecError:
+        return SpecError(f"{self.spec.source}: {key}: {message}")
+
+    def _compile(self, master: Path) -> None:
+        if not master.is_file():
+            raise self._error("master", f"file not found: {master}")
+        with _CWD_LOCK:
+            cwd = os.getcwd()
+            try:
+                self._cmd(f'compile "{master}"')
+            finally:
+                os.chdir(cwd)
+        self._cmd("set maxiterations=100")
+        self._cmd("solve")  # base case: regulator taps settle, voltage bases known
+
+    def _element_exists(self, name: str) -> bool:
+        return self.dss.Circuit.SetActiveElement(name) >= 0
+
+    def _bus_nodes(self, element: str) -> tuple[str, list[int]]:
+        self.dss.Circuit.SetActiveElement(element)
+        bus = self.dss.CktElement.BusNames()[0].split(".")[0].lower()
+        nodes = self.dss.CktElement.NodeOrder()[:self.dss.CktElement.NumConductors()]
+        return bus, sorted({n for n in nodes if n > 0})
+
+    def _build(self) -> None:
+        spec, dss = self.spec, self.dss
+        buses = set(dss.Circuit.AllBusNames())
+        loads = set(dss.Loads.AllNames())
+        lines = set(dss.Lines.AllNames())
+        for i, el in enumerate(spec.outage):
+            if not self._element_exists(el):
+                raise self._error(f"outage[{i}]", f"unknown element '{el}'")
+        for i, el in enumerate(spec.ties):
+            if not self._element_exists(el):
+                raise self._error(f"coupling.ties[{i}]", f"unknown element '{el}'")
+        for d in spec.ders:
+            if d.bus.split(".")[0] not in buses:
+                raise self._error(f"ders.{d.name}.bus", f"unknown bus '{d.bus}'")
+        for b in spec.breakers:
+            if b.line and b.line.removeprefix("line.") not in lines:
+                raise self._error(f"breakers.{b.name}.line", f"unknown line '{b.line}'")
+            for ld in b.loads:
+                if ld.name not in loads:
+                    raise self._error(f"breakers.{b.name}.loads", f"unknown load '{ld.name}'")
+
+        # Rated-kW overrides scale kW and kvar together.
+        for b in spec.breakers:
+            for ld in b.loads:
+                if ld.kw is not None:
+                    dss.Loads.Name(ld.name)
+                    kw, kvar = dss.Loads.kW(), dss.Loads.kvar()
+                    if kw > 0:
+                        dss.Loads.kW(ld.kw)
+                        dss.Loads.kvar(kvar * ld.kw / kw)
+
+        # Breakers: an existing line, or a new ideal switch between the loads' bus and the loads.
+        self.breaker_names = [b.name for b in spec.breakers]
+        self._breaker_elements = []
+        for b in spec.breakers:
+            if b.line:
+                self._breaker_elements.append("line." + b.line.removeprefix("line."))
+                continue
+            bus_of = {}
+            nodes = set()
+            for ld in b.loads:
+                bus, ld_nodes = self._bus_nodes(f"load.{ld.name}")
+                bus_of[ld.name] = bus
+                nodes.update(ld_nodes)
+            if len(set(bus_of.values())) != 1:
+                raise self._error(f"breakers.{b.name}.loads", "a new switch needs all its loads on one bus, got "
+                                  + ", ".join(sorted(set(bus_of.values()))))
+            bus = next(iter(bus_of.values()))
+            ph = ".".join(str(n) for n in sorted(nodes))
+            self._cmd(f"new line.{b.name} phases={len(nodes)} bus1={bus}.{ph} bus2={b.name}_load.{ph} "
+                      "switch=yes normamps=100000 emergamps=100000")
+            for ld in b.loads:
+                dss.Circuit.SetActiveElement(f"load.{ld.name}")
+                old = dss.CktElement.BusNames()[0]
+                suffix = old[len(old.split(".")[0]):]
+                self._cmd(f"load.{ld.name}.bus1={b.name}_load{suffix}")
+            self._breaker_elements.append(f"line.{b.name}")
+
+        # DERs: every unit is a PQ generator; grid-forming units also get a Vsource behind a switch.
+        self.der_names = [d.name for d in spec.ders]
+        for d in spec.ders:
+            bus = d.bus.split(".")[0]
+            dss.Circuit.SetActiveBus(bus)
+            kv_ln = dss.Bus.kVBase()
+            avail = [n for n in dss.Bus.Nodes() if n > 0]
+            nodes = [int(n) for n in d.bus.split(".")[1:]] or sorted(avail)[:d.phases]
+            if len(nodes) < d.phases or not set(nodes) <= set(avail):
+                raise self._error(f"ders.{d.name}.phases", f"bus '{bus}' has nodes {sorted(avail)}, "
+                                  f"not {d.phases} phases")
+            ph = ".".join(map(str, nodes))
+            kv = kv_ln * math.sqrt(3) if d.phases > 1 else kv_ln
+            self._cmd(f"new generator.{d.name} bus1={bus}.{ph} phases={d.phases} kv={kv:.6f} kw=0 kvar=0 "
+                      "model=1 vminpu=0.5 vmaxpu=1.5")
+            if d.mode == "grid_forming":
+                self._cmd(f"new vsource.{d.name}_gfm bus1={d.name}_gfm.{ph} phases=3 basekv={kv:.6f} pu=1.0 "
+                          "r1=0.0001 x1=0.0001 r0=0.0001 x0=0.0001")
+                self._cmd(f"new line.{d.name}_gfm phases=3 bus1={d.name}_gfm.{ph} bus2={bus}.{ph} switch=yes "
+                          "normamps=100000 emergamps=100000")
+
+        # Voltage bases while the substation still feeds the circuit, then the outage.
+        self._cmd("calcvoltagebases")
+        for el in spec.outage:
+            self._cmd(f"open {el} term=1")
+        self._cmd("vsource.source.enabled=false")
+        self._cmd("set controlmode=off")
+        for el in spec.ties:
+            self._cmd(f"{'close' if spec.coupling == 'networked' else 'open'} {el} term=1")
+        for b in self._breaker_elements:
+            self._cmd(f"open {b} term=1")
+        for d in spec.ders:
+            if d.mode == "grid_forming":
+                self._cmd(f"open line.{d.name}_gfm term=1")
+
+        self._build_sections()
+
+    def _build_sections(self) -> None:
+        """Sections: buses joined by elements that never switch; breakers and ties join sections."""
+        dss, spec = self.dss, self.spec
+        switching = set(self._breaker_elements) | {e.lower() for e in spec.outage} | {e.lower() for e in spec.ties}
+        gfm_lines = {f"line.{d.name}_gfm" for d in spec.ders if d.mode == "grid_forming"}
+        graph = nx.Graph()
+        graph.add_nodes_from(dss.Circuit.AllBusNames())
+        self.graph = nx.Graph()  # full bus graph with element names, for maps and the MILP
+        for name in dss.PDElements.AllNames():
+            dss.Circuit.SetActiveElement(name)
+            name = name.lower()
+            if not dss.CktElement.Enabled() or name in gfm_lines:
+                continue
+            terms = [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
+            if len(terms) < 2 or dss.PDElements.IsShunt():
+                continue
+            for other in terms[1:]:
+                self.graph.add_edge(terms[0], other, element=name)
+            is_open = any(dss.CktElement.IsOpen(t + 1, 0) for t in range(len(terms)))
+            if name in switching or is_open:
+                continue
+            for other in terms[1:]:
+                graph.add_edge(terms[0], other)
+        section_of = {}
+        for idx, comp in enumerate(nx.connected_components(graph)):
+            for bus in comp:
+                section_of[bus] = idx
+        self.section_of = section_of
+        self.n_sections = idx + 1
+
+        def ends(element: str) -> tuple[int, int]:
+            dss.Circuit.SetActiveElement(element)
+            a, b = (x.split(".")[0].lower() for x in dss.CktElement.BusNames()[:2])
+            return section_of[a], section_of[b]
+
+        self._breaker_ends = [ends(e) for e in self._breaker_elements]
+        self._tie_ends = [ends(e) for e in spec.ties] if spec.coupling == "networked" else []
+
+        # Loads: explicit per breaker, or every load in the section behind a line breaker (bus2 side).
+        load_bus = {}
+        for name in dss.Loads.AllNames():
+            dss.Circuit.SetActiveElement(f"load.{name}")
+            load_bus[name] = dss.CktElement.BusNames()[0].split(".")[0].lower()
+        ratings = {ld.name: ld for b in spec.breakers for ld in b.loads}
+        self.breaker_loads: list[list[str]] = []
+        for b, (_, behind) in zip(spec.breakers, self._breaker_ends):
+            names = [ld.name for ld in b.loads] or sorted(n for n, bus in load_bus.items() if section_of[bus] == behind)
+            self.breaker_loads.append(names)
+        controlled = [n for names in self.breaker_loads for n in names]
+        if len(set(controlled)) != len(controlled):
+            dup = sorted({n for n in controlled if controlled.count(n) > 1})[0]
+            raise self._error("breakers", f"load '{dup}' sits behind more than one breaker")
+        self.load_names = controlled
+        self.load_section = np.array([section_of[load_bus[n]] for n in controlled], dtype=np.int64)
+        rated, weight, kvar = [], [], []
+        for n in controlled:
+            dss.Loads.Name(n)
+            rated.append(dss.Loads.kW())
+            kvar.append(dss.Loads.kvar())
+            weight.append(ratings[n].weight if n in ratings else next(
+                (ld.weight for b in spec.breakers for ld in b.loads if ld.name == n), 1.0))
+        self.load_rated_kw = np.array(rated)
+        self.load_rated_kvar = np.array(kvar)
+        self.load_weight = np.array(weight)
+        for name in set(load_bus) - set(controlled):
+            self._cmd(f"load.{name}.enabled=false")
+
+        # DERs
+        self.der_section = [section_of[d.bus.split(".")[0]] for d in spec.ders]
+        self.der_kw_cap = np.array([d.kw for d in spec.ders])
+        self.der_kva_cap = np.array([d.kva for d in spec.ders])
+        self._gfm = [d.mode == "grid_forming" for d in spec.ders]
+
+        # Vectorised reads: node -> section, PD element kinds.
+        gfm_buses = {f"{d.name}_gfm" for d in spec.ders}
+        nodes = dss.Circuit.AllNodeNames()
+        self._node_section = np.array([
+            -1 if n.split(".")[0] in gfm_buses else section_of.get(n.split(".")[0], -1) for n in nodes])
+        pd_names = [n.lower() for n in dss.PDElements.AllNames()]
+        ideal = set(self._breaker_elements) - {f"line.{b.line.removeprefix('line.')}" for b in spec.breakers if b.line}
+        ideal |= gfm_lines
+        self._line_mask = np.array([n.startswith("line.") and n not in ideal for n in pd_names])
+        self._xfmr_mask = np.array([n.startswith("transformer.") for n in pd_names])
+
+        # Microgrid bookkeeping for agents.
+        index = {n: i for i, n in enumerate(self.breaker_names)}
+        self.microgrid_names = [mg.name for mg in spec.microgrids]
+        self.microgrid_breakers = [[index[b.name] for b in mg.breakers] for mg in spec.microgrids]
+
+    # ------------------------------------------------------------------ facts
+    @property
+    def available_kw(self) -> float:
+        return float(self.der_kw_cap.sum())
+
+    @property
+    def controllable_kw(self) -> float:
+        return float(self.load_rated_kw.sum())
+
+    @property
+    def controllable_weighted(self) -> float:
+        return float((self.load_rated_kw * self.load_weight).sum())
+
+    def islands(self, state) -> list[set[int]]:
+        uf = UnionFind(range(self.n_sections))
+        for (a, b), closed in zip(self._breaker_ends, state):
+            if closed:
+                uf.union(a, b)
+        for a, b in self._tie_ends:
+            uf.union(a, b)
+        return [set(s) for s in uf.to_sets()]
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, state) -> GridResult:
+        """Cached: the same breaker state returns the same result without solving again."""
+        return self._evaluate_cached(tuple(int(s) for s in state))
+
+    def evaluate_fresh(self, state) -> GridResult:
+        return self._solve(tuple(int(s) for s in state))
+
+    def cache_info(self):
+        return self._evaluate_cached.cache_info()
+
+    def cache_clear(self) -> None:
+        self._evaluate_cached.cache_clear()
+
+    def reset(self) -> GridResult:
+        """Back to the post-outage state (every breaker open), solved in the engine."""
+        return self.evaluate_fresh(self.post_outage_state)
+
+    def _switch(self, element: str, closed: bool) -> None:
+        self.dss.Circuit.SetActiveElement(element)
+        if closed:
+            self.dss.CktElement.Close(1, 0)
+        else:
+            self.dss.CktElement.Open(1, 0)
+
+    def _solve(self, state: tuple[int, ...]) -> GridResult:
+        if len(state) != len(self.breaker_names):
+            raise ValueError(f"state has {len(state)} breakers, the feeder has {len(self.breaker_names)}")
+        dss = self.dss
+        for i, closed in enumerate(state):
+            if self._applied[i] != closed:
+                self._switch(self._breaker_elements[i], bool(closed))
+                self._applied[i] = closed
+
+        # Islands, their reference unit and their PQ share.
+        energized_sections: set[int] = set()
+        reference = {}  # island index -> DER index
+        members: dict[int, list[int]] = {}
+        for k, isl in enumerate(self.islands(state)):
+            ders = [i for i, s in enumerate(self.der_section) if s in isl]
+            gfm = [i for i in ders if self._gfm[i]]
+            if not gfm:
+                continue
+            ref = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
+            reference[k], members[k] = ref, ders
+            energized_sections |= isl
+        for i, d in enumerate(self.spec.ders):
+            if self._gfm[i]:
+                on = i in reference.values()
+                if self._applied_gfm.get(d.name) != on:
+                    self._switch(f"line.{d.name}_gfm", on)
+                    self._applied_gfm[d.name] = on
+
+        load_on = np.isin(self.load_section, list(energized_sections))
+        isl_of_section = {s: k for k, isl in enumerate(self.islands(state)) for s in isl}
+        p_target = np.zeros(len(self.der_names))
+        q_target = np.zeros(len(self.der_names))
+        for k, ders in members.items():
+            in_island = load_on & np.array([isl_of_section[s] == k for s in self.load_section], dtype=bool)
+            share = self.der_kw_cap[ders] / self.der_kw_cap[ders].sum()
+            p_target[ders] = share * self.load_rated_kw[in_island].sum()
+            q_target[ders] = share * self.load_rated_kvar[in_island].sum()
+
+        p_out = q_out = np.zeros(len(self.der_names))
+        converged = True
+        for _ in range(DISPATCH_ROUNDS):
+            for i, name in enumerate(self.der_names):
+                if i in reference.values():
+                    p, q = 0.0, 0.0
+                else:
+                    p, q = p_target[i], q_target[i]
+                dss.Generators.Name(name)
+                dss.Generators.kW(p)
+                dss.Generators.kvar(q)
+            dss.Solution.Solve()
+            converged = bool(dss.Solution.Converged())
+            p_out, q_out = self._der_outputs(reference)
+            if not converged or not np.all(np.isfinite(p_out)):
+                converged = False
+                break
+            done = True
+            for k, ders in members.items():
+                share = self.der_kw_cap[ders] / self.der_kw_cap[ders].sum()
+                p_want, q_want = share * p_out[ders].sum(), share * q_out[ders].sum()
+                tol = 1e-6 * self.der_kw_cap[ders].sum()
+                if np.max(np.abs(p_out[ders] - p_want)) > tol or np.max(np.abs(q_out[ders] - q_want)) > tol:
+                    done = False
+                p_target[ders], q_target[ders] = p_want, q_want
+            if done:
+                break
+        return self._read(state, converged, load_on, energized_sections, p_out, q_out)
+
+    def _der_outputs(self, reference: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        dss = self.dss
+        p, q = np.zeros(len(self.der_names)), np.zeros(len(self.der_names))
+        refs = set(reference.values())
+        for i, name in enumerate(self.der_names):
+            dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
+            n = dss.CktElement.NumConductors()
+            powers = np.asarray(dss.CktElement.Powers()[:2 * n])
+            p[i], q[i] = -powers[0::2].sum(), -powers[1::2].sum()
+        return p, q
+
+    def _read(self, state, converged, load_on, energized_sections, p_out, q_out) -> GridResult:
+        dss, lim = self.dss, self.spec.limits
+        weighted = float((self.load_rated_kw * self.load_weight)[load_on].sum())
+        rated = float(self.load_rated_kw[load_on].sum())
+        names = tuple(np.asarray(self.load_names)[load_on].tolist())
+        if not converged:
+            nan = float("nan")
+            return GridResult(state, False, False, ("convergence",), nan, weighted, rated, nan,
+                              tuple(p_out), tuple(q_out), nan, nan, nan, nan, names)
+        vmag = np.asarray(dss.Circuit.AllBusMagPu())
+        on = np.isin(self._node_section, list(energized_sections))
+        v = vmag[on]
+        v_min = float(v.min()) if v.size else 1.0
+        v_max = float(v.max()) if v.size else 1.0
+        losses = dss.Circuit.Losses()[0] / 1000.0
+        served = float(p_out.sum() - losses)
+
+        def loading(mode: str, mask: np.ndarray) -> float:
+            if mode == "ignore" or not mask.any():
+                return 0.0
+            pct = np.asarray(dss.PDElements.AllPctNorm(False) if mode == "normal" else dss.PDElements.AllPctEmerg(False))
+            return float(pct[mask].max())
+
+        line_load = loading(lim.line_rating, self._line_mask)
+        xfmr_load = loading(lim.transformer_rating, self._xfmr_mask)
+
+        violations = []
+        if not (np.isfinite(v_min) and np.isfinite(v_max)):
+            violations.append("convergence")
+        if v_min < lim.voltage_pu[0]:
+            violations.append("voltage_low")
+        if v_max > lim.voltage_pu[1]:
+            violations.append("voltage_high")
+        if line_load > 100.0:
+            violations.append("line_rating")
+        if xfmr_load > 100.0:
+            violations.append("transformer_rating")
+        tol = 1.0 + lim.der_tolerance
+        for i, name in enumerate(self.der_names):
+            if p_out[i] > self.der_kw_cap[i] * tol or p_out[i] < -lim.der_tolerance * self.der_kw_cap[i]:
+                violations.append(f"der_kw:{name}")
+            if math.hypot(p_out[i], q_out[i]) > self.der_kva_cap[i] * tol:
+                violations.append(f"der_kva:{name}")
+        return GridResult(state, True, not violations, tuple(violations), served, weighted, rated, float(losses),
+                          tuple(float(x) for x in p_out), tuple(float(x) for x in q_out), v_min, v_max,
+                          line_load, xfmr_load, names)

@@ -1,0 +1,257 @@
+"""Feeder specs: a stock OpenDSS feeder turned into a restoration case (``feeders/*.yaml``).
+
+Structural checks happen here (keys, types, duplicates); names of buses, lines and loads are
+checked against the compiled circuit by :class:`marl_restore.grid.RestorationGrid`.
+Every error is a :class:`SpecError` whose one-line message names the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import yaml
+
+COUPLING_MODES = ("networked", "isolated")
+RATING_MODES = ("normal", "emergency", "ignore")
+DER_MODES = ("grid_forming", "pq")
+
+
+class SpecError(ValueError):
+    """A feeder spec is wrong. The message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    name: str  # OpenDSS load name (lower case)
+    kw: float | None = None  # rated kW; None = the stock value. Overrides scale kW and kvar together.
+    weight: float = 1.0  # priority weight in the objective
+
+
+@dataclass(frozen=True)
+class BreakerSpec:
+    name: str
+    loads: tuple[LoadSpec, ...] = ()  # empty with `line`: every load in the section behind it
+    line: str | None = None  # reuse this existing line as the breaker; None = insert a new switch
+
+
+@dataclass(frozen=True)
+class DERSpec:
+    name: str
+    bus: str
+    kw: float
+    kva: float
+    phases: int = 3
+    mode: str = "pq"  # grid_forming units may be an island's voltage reference
+
+
+@dataclass(frozen=True)
+class MicrogridSpec:
+    name: str
+    breakers: tuple[BreakerSpec, ...]
+    ders: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    voltage_pu: tuple[float, float] = (0.95, 1.05)
+    line_rating: str = "normal"
+    transformer_rating: str = "normal"
+    der_tolerance: float = 1e-5  # relative slack on DER capacity checks (solver noise)
+
+
+@dataclass(frozen=True)
+class FeederSpec:
+    name: str
+    master: str  # relative to the feeder cache root, e.g. 13Bus/IEEE13Nodeckt.dss
+    outage: tuple[str, ...]  # elements opened at terminal 1 to lose the substation
+    microgrids: tuple[MicrogridSpec, ...]
+    ders: tuple[DERSpec, ...]
+    coupling: str = "networked"
+    ties: tuple[str, ...] = ()  # closed when networked, open when isolated
+    limits: LimitsSpec = field(default_factory=LimitsSpec)
+    source: str = "spec"  # file the spec came from, for error messages
+
+    @property
+    def breakers(self) -> tuple[BreakerSpec, ...]:
+        return tuple(b for mg in self.microgrids for b in mg.breakers)
+
+    @property
+    def feeder_dir(self) -> str:
+        return self.master.split("/")[0]
+
+    def with_coupling(self, coupling: str) -> "FeederSpec":
+        if coupling not in COUPLING_MODES:
+            raise SpecError(f"{self.source}: coupling: '{coupling}' is not one of {list(COUPLING_MODES)}")
+        return dataclasses.replace(self, coupling=coupling)
+
+
+def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset()) -> dict:
+    if not isinstance(data, dict):
+        raise SpecError(f"{where}: expected a mapping, got {type(data).__name__}")
+    unknown = set(data) - allowed
+    if unknown:
+        raise SpecError(f"{where}: unknown key '{sorted(unknown)[0]}' (allowed: {sorted(allowed)})")
+    missing = required - set(data)
+    if missing:
+        raise SpecError(f"{where}: missing key '{sorted(missing)[0]}'")
+    return data
+
+
+def _number(where: str, value, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}: expected a number, got {value!r}")
+    if positive and value < 0:
+        raise SpecError(f"{where}: must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _choice(where: str, value, choices) -> str:
+    if value not in choices:
+        raise SpecError(f"{where}: '{value}' is not one of {list(choices)}")
+    return value
+
+
+def _name_list(where: str, value) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, (str, int)) for v in value):
+        raise SpecError(f"{where}: expected a list of names")
+    return tuple(str(v).lower() for v in value)
+
+
+def _load(where: str, data, default_weight: float) -> LoadSpec:
+    if isinstance(data, (str, int)):
+        return LoadSpec(str(data).lower(), None, default_weight)
+    _keys(where, data, {"name", "kw", "weight"}, {"name"})
+    kw = None if data.get("kw") is None else _number(f"{where}.kw", data["kw"], positive=True)
+    weight = _number(f"{where}.weight", data.get("weight", default_weight), positive=True)
+    return LoadSpec(str(data["name"]).lower(), kw, weight)
+
+
+def _breaker(where: str, data) -> BreakerSpec:
+    _keys(where, data, {"name", "loads", "line", "weight"}, {"name"})
+    weight = _number(f"{where}.weight", data.get("weight", 1.0), positive=True)
+    loads = data.get("loads") or []
+    if not isinstance(loads, list):
+        raise SpecError(f"{where}.loads: expected a list")
+    if not loads and not data.get("line"):
+        raise SpecError(f"{where}.loads: a new switch needs at least one load")
+    line = data.get("line")
+    return BreakerSpec(
+        name=str(data["name"]).lower(),
+        loads=tuple(_load(f"{where}.loads[{i}]", ld, weight) for i, ld in enumerate(loads)),
+        line=None if line is None else str(line).lower(),
+    )
+
+
+def _der(where: str, data) -> DERSpec:
+    _keys(where, data, {"name", "bus", "kw", "kva", "phases", "mode"}, {"name", "bus", "kw"})
+    kw = _number(f"{where}.kw", data["kw"], positive=True)
+    kva = _number(f"{where}.kva", data.get("kva", kw), positive=True)
+    if kva < kw:
+        raise SpecError(f"{where}.kva: {kva} is below kw {kw}")
+    phases = data.get("phases", 3)
+    if phases not in (1, 2, 3):
+        raise SpecError(f"{where}.phases: expected 1, 2 or 3, got {phases!r}")
+    mode = _choice(f"{where}.mode", data.get("mode", "pq"), DER_MODES)
+    if mode == "grid_forming" and phases != 3:
+        raise SpecError(f"{where}.mode: a grid-forming DER must be three-phase")
+    return DERSpec(str(data["name"]).lower(), str(data["bus"]).lower(), kw, kva, int(phases), mode)
+
+
+def parse_spec(data, source: str = "spec") -> FeederSpec:
+    top = {"name", "master", "outage", "coupling", "limits", "microgrids", "ders", "description"}
+    _keys(source, data, top, {"name", "master", "outage", "microgrids", "ders"})
+
+    coupling = data.get("coupling") or {}
+    _keys(f"{source}: coupling", coupling, {"mode", "ties"})
+    mode = _choice(f"{source}: coupling.mode", coupling.get("mode", "networked"), COUPLING_MODES)
+
+    limits_data = _keys(f"{source}: limits", data.get("limits") or {},
+                        {"voltage_pu", "line_rating", "transformer_rating", "der_tolerance"})
+    band = limits_data.get("voltage_pu", [0.95, 1.05])
+    if not (isinstance(band, list) and len(band) == 2):
+        raise SpecError(f"{source}: limits.voltage_pu: expected [min, max]")
+    vmin, vmax = (_number(f"{source}: limits.voltage_pu", v, positive=True) for v in band)
+    if not vmin < vmax:
+        raise SpecError(f"{source}: limits.voltage_pu: min {vmin} must be below max {vmax}")
+    limits = LimitsSpec(
+        voltage_pu=(vmin, vmax),
+        line_rating=_choice(f"{source}: limits.line_rating", limits_data.get("line_rating", "normal"), RATING_MODES),
+        transformer_rating=_choice(f"{source}: limits.transformer_rating",
+                                   limits_data.get("transformer_rating", "normal"), RATING_MODES),
+        der_tolerance=_number(f"{source}: limits.der_tolerance", limits_data.get("der_tolerance", 1e-5), True),
+    )
+
+    if not isinstance(data["ders"], list) or not data["ders"]:
+        raise SpecError(f"{source}: ders: expected a non-empty list")
+    ders = tuple(_der(f"{source}: ders[{i}]", d) for i, d in enumerate(data["ders"]))
+    der_names = [d.name for d in ders]
+    dup = {n for n in der_names if der_names.count(n) > 1}
+    if dup:
+        raise SpecError(f"{source}: ders: DER '{sorted(dup)[0]}' is defined twice")
+
+    if not isinstance(data["microgrids"], list) or not data["microgrids"]:
+        raise SpecError(f"{source}: microgrids: expected a non-empty list")
+    microgrids, owner, der_owner = [], {}, {}
+    for i, mg in enumerate(data["microgrids"]):
+        where = f"{source}: microgrids[{i}]"
+        _keys(where, mg, {"name", "breakers", "ders"}, {"name", "breakers"})
+        if not isinstance(mg["breakers"], list) or not mg["breakers"]:
+            raise SpecError(f"{where}.breakers: expected a non-empty list")
+        breakers = tuple(_breaker(f"{where}.breakers[{j}]", b) for j, b in enumerate(mg["breakers"]))
+        for b in breakers:
+            if b.name in owner:
+                raise SpecError(f"{where}.breakers: breaker '{b.name}' is already in microgrid '{owner[b.name]}'")
+            owner[b.name] = mg["name"]
+        mg_ders = _name_list(f"{where}.ders", mg.get("ders"))
+        for d in mg_ders:
+            if d not in der_names:
+                raise SpecError(f"{where}.ders: unknown DER '{d}'")
+            if d in der_owner:
+                raise SpecError(f"{where}.ders: DER '{d}' is already in microgrid '{der_owner[d]}'")
+            der_owner[d] = mg["name"]
+        microgrids.append(MicrogridSpec(str(mg["name"]).lower(), breakers, mg_ders))
+    mg_names = [m.name for m in microgrids]
+    if len(set(mg_names)) != len(mg_names):
+        raise SpecError(f"{source}: microgrids: duplicate microgrid name")
+    load_owner = {}
+    for b in (b for m in microgrids for b in m.breakers):
+        for ld in b.loads:
+            if ld.name in load_owner:
+                raise SpecError(f"{source}: breaker '{b.name}': load '{ld.name}' is already behind '{load_owner[ld.name]}'")
+            load_owner[ld.name] = b.name
+
+    return FeederSpec(
+        name=str(data["name"]),
+        master=str(data["master"]),
+        outage=_name_list(f"{source}: outage", data["outage"]),
+        microgrids=tuple(microgrids),
+        ders=ders,
+        coupling=mode,
+        ties=_name_list(f"{source}: coupling.ties", coupling.get("ties")),
+        limits=limits,
+        source=source,
+    )
+
+
+def spec_path(name_or_path: str | Path) -> Path:
+    """A bundled spec by name (``ieee13``) or any YAML file path."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml"):
+        return p
+    return Path(str(resources.files("marl_restore.feeders").joinpath(f"{name_or_path}.yaml")))
+
+
+def load_spec(name_or_path: str | Path) -> FeederSpec:
+    path = spec_path(name_or_path)
+    if not path.is_file():
+        raise SpecError(f"feeder spec not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise SpecError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    return parse_spec(data, source=str(path))

@@ -1,0 +1,36 @@
+"""Task registry: ``task=<name>`` runs one loop and writes its results.json."""
+
+from __future__ import annotations
+
+import sys
+
+from omegaconf import DictConfig
+
+from .errors import ConfigError
+from .results import write_results
+
+
+def _fetch_feeders(cfg: DictConfig) -> dict:
+    from .grid.feeders import FEEDER_DIRS, fetch, feeder_root
+
+    root = fetch(feeder_root(cfg.feeders.root))
+    print(f"feeders ready and verified in {root}")
+    return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}
+
+
+def _optimum(cfg: DictConfig) -> dict:
+    from .optimum import optimum_task
+
+    return optimum_task(cfg)
+
+
+TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum}
+
+
+def run_task(cfg: DictConfig) -> dict:
+    if cfg.task not in TASKS:
+        raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
+    results = TASKS[cfg.task](cfg)
+    path = write_results(results)
+    print(f"results: {path}", file=sys.stderr)
+    return results

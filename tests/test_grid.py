@@ -1,0 +1,115 @@
+"""Grid layer against the real OpenDSS engine on the IEEE13 case."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from marl_restore.grid import RestorationGrid
+from marl_restore.optimum import enumerate_optimum
+
+PAPER_STATE = (0, 1, 1, 0, 0, 0, 1, 0, 1)  # loads 645, 634, 671, 675: the paper's 2563 kW
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return RestorationGrid("ieee13")
+
+
+def test_case_matches_the_paper(grid):
+    assert grid.microgrid_names == ["mg1", "mg2"]
+    assert [len(b) for b in grid.microgrid_breakers] == [4, 5]
+    assert grid.available_kw == 2600.0
+    assert grid.controllable_kw == pytest.approx(3461.0)
+
+
+def test_all_open_is_feasible_with_nothing_restored(grid):
+    result = grid.evaluate(grid.post_outage_state)
+    assert result.feasible and result.converged
+    assert result.restored_weighted == 0.0
+    assert abs(result.restored_kw) < 1e-3
+    assert result.energized_loads == ()
+
+
+def test_all_closed_is_infeasible_and_names_the_constraint(grid):
+    result = grid.evaluate((1,) * 9)
+    assert not result.feasible
+    assert "der_kw:pv1" in result.violations  # 3461 kW of load on 2600 kW of DERs
+    assert sum(result.der_kw) > 2600.0
+
+
+def test_feasible_state_matches_direct_opendss_readings(grid):
+    result = grid.evaluate_fresh(PAPER_STATE)
+    assert result.feasible
+    assert result.restored_weighted == pytest.approx(170 + 400 + 1150 + 843)
+    dss = grid.dss
+    served = 0.0
+    for name in grid.load_names:
+        dss.Circuit.SetActiveElement(f"load.{name}")
+        served += sum(dss.CktElement.Powers()[0::2])
+    assert served == pytest.approx(result.restored_kw, abs=1e-3)
+    assert dss.Circuit.Losses()[0] / 1000 == pytest.approx(result.losses_kw)
+    # Voltages of the energized island read bus by bus.
+    mags = []
+    for bus in ["632", "671", "675", "634", "680", "cb671_load"]:
+        dss.Circuit.SetActiveBus(bus)
+        mags += [m for m in dss.Bus.puVmagAngle()[0::2]]
+    assert min(mags) >= result.v_min - 1e-9 and max(mags) <= result.v_max + 1e-9
+    dss.Circuit.SetActiveBus("cb646_load")  # open breaker: dead
+    assert max(dss.Bus.puVmagAngle()[0::2]) < 1e-3
+    # Droop-equivalent sharing: every DER at the same fraction of its rating.
+    fractions = np.array(result.der_kw) / grid.der_kw_cap
+    assert np.ptp(fractions) < 1e-4
+
+
+def test_cache_returns_the_fresh_result(grid):
+    grid.cache_clear()
+    first = grid.evaluate(PAPER_STATE)
+    grid.evaluate((1, 0, 0, 1, 1, 0, 1, 0, 1))
+    hits = grid.cache_info().hits
+    again = grid.evaluate(list(PAPER_STATE))
+    assert again is first and grid.cache_info().hits == hits + 1
+    fresh = grid.evaluate_fresh(PAPER_STATE)
+    assert fresh.violations == first.violations and fresh.energized_loads == first.energized_loads
+    for field in ("restored_kw", "losses_kw", "v_min", "v_max", "max_line_loading"):
+        assert getattr(fresh, field) == pytest.approx(getattr(first, field), rel=1e-7)
+
+
+def test_reset_restores_the_post_outage_state(grid):
+    before = RestorationGrid("ieee13").evaluate_fresh(grid.post_outage_state)
+    grid.evaluate_fresh((1,) * 9)
+    after = grid.reset()
+    assert after.state == before.state and after.feasible
+    assert after.restored_kw == pytest.approx(before.restored_kw, abs=1e-6)
+    assert after.v_min == pytest.approx(before.v_min, abs=1e-9)
+    for element in ("line.cb646", "line.cb671"):
+        grid.dss.Circuit.SetActiveElement(element)
+        assert grid.dss.CktElement.IsOpen(1, 0)
+
+
+@pytest.mark.parametrize("coupling, weighted", [("networked", 2593.0), ("isolated", 2320.0)])
+def test_enumeration_agrees_with_an_independent_check(coupling, weighted):
+    found = enumerate_optimum(RestorationGrid("ieee13", coupling=coupling))
+    best = found["best"]
+    assert best.feasible and best.restored_weighted == pytest.approx(weighted)
+    # Independent check: a fresh engine, no cache, every state with more load is infeasible.
+    check = RestorationGrid("ieee13", coupling=coupling, cache_size=0)
+    assert check.evaluate(best.state).feasible
+    rated = dict(zip(check.load_names, check.load_rated_kw))
+    per_breaker = [sum(rated[n] for n in loads) for loads in check.breaker_loads]
+    for state in itertools.product((0, 1), repeat=9):
+        if sum(k for k, s in zip(per_breaker, state) if s) > weighted + 1e-6:
+            assert not check.evaluate(state).feasible, state
+
+
+def test_isolated_mode_splits_the_feeder(grid):
+    isolated = RestorationGrid("ieee13", coupling="isolated")
+    def island_of(g, der):
+        return next(i for i, isl in enumerate(g.islands(g.post_outage_state)) if g.der_section[der] in isl)
+
+    assert island_of(grid, 0) == island_of(grid, 1) == island_of(grid, 2)
+    assert island_of(isolated, 0) != island_of(isolated, 1) == island_of(isolated, 2)
+    result = isolated.evaluate((0, 0, 0, 0, 0, 0, 1, 0, 0))  # 1150 kW on MG2's own 1600 kW
+    assert result.feasible and result.der_kw[0] == pytest.approx(0.0, abs=1e-3)
+    assert math.isclose(result.der_kw[1] / 1000, result.der_kw[2] / 600, rel_tol=1e-4)

@@ -5,6 +5,7 @@
 defaults:
   - _self_
   - feeder: ieee13
+  - env: default
 
 task: optimum        # fetch_feeders | optimum  (train, evaluate, benchmark arrive with their issues)
 seed: 0

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from omegaconf import DictConfig
+import functools
 
+from omegaconf import DictConfig, OmegaConf
+
+from .errors import ConfigError
 from .grid import RestorationGrid
 
 
@@ -15,3 +18,31 @@ def make_grid(cfg: DictConfig) -> RestorationGrid:
         coupling=cfg.feeder.coupling,
         cache_size=cfg.feeder.cache_size,
     )
+
+
+ENV_KEYS = ("horizon", "masked", "single_agent", "noop", "penalty", "end_on_violation")
+
+
+def _env_kwargs(env_cfg: dict) -> dict:
+    unknown = sorted(set(env_cfg) - set(ENV_KEYS))
+    if unknown:
+        raise ConfigError(f"env.{unknown[0]}: unknown key (known: {', '.join(ENV_KEYS)})")
+    return dict(env_cfg)
+
+
+def _env_from_config(cfg: dict):
+    """Top-level (hence picklable) builder used by :func:`env_factory`."""
+    from .env import RestorationEnv
+
+    return RestorationEnv(make_grid(OmegaConf.create(cfg)), **_env_kwargs(cfg["env"]))
+
+
+def env_factory(cfg: DictConfig):
+    """A picklable no-argument callable that builds the env: for SerialEnv, ParallelEnv and collectors."""
+    plain = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("feeder", "feeders", "env")}
+    return functools.partial(_env_from_config, plain)
+
+
+def make_env(cfg: DictConfig):
+    """The restoration env of ``cfg.feeder`` / ``cfg.feeders`` / ``cfg.env``, with its own OpenDSS engine."""
+    return env_factory(cfg)()

@@ -1,0 +1,8 @@
+# Restoration environment (marl_restore.env.RestorationEnv). Episodes start from the post-outage
+# state (every breaker open); each step every agent switches one of its breakers.
+horizon: 10              # steps per episode (then truncated)
+masked: true             # true: action_mask marks the actions that keep the grid feasible; false: all True
+single_agent: false      # true: one group "central" controls every breaker (single-agent baselines)
+noop: false              # append a "do nothing" action to every agent's action space
+penalty: -1.0            # M: reward of a joint action that breaks a constraint (the action is rolled back)
+end_on_violation: false  # true: such a joint action also terminates the episode

@@ -1,0 +1,266 @@
+"""The restoration MDP as a TorchRL environment over :class:`marl_restore.grid.RestorationGrid`.
+
+One TorchRL group per agent. Multi-agent: one agent per microgrid, named after it in the spec;
+single-agent: one group ``"central"`` that controls every breaker. Per group:
+
+- ``(group, "observation")``: float32 0/1 status of the group's breakers (1 = closed), spec order.
+- ``(group, "action")``: Categorical index into [close b0, open b0, close b1, open b1, ...]
+  (the paper's order), plus a final no-op when ``noop=True``.
+- ``(group, "action_mask")``: bool, which actions are valid now. An action is valid when applying
+  it alone (every other breaker unchanged) leaves a feasible grid; a redundant action (close a
+  closed breaker) changes nothing and is valid. Unmasked mode emits all-True masks.
+
+At the root: the shared ``reward``, ``done``/``terminated``/``truncated``, and per step
+``restored_kw`` (served, OpenDSS), ``restored_weighted`` (the objective), ``violation`` (this
+step's joint action broke a constraint), ``violation_count`` (in this episode) and
+``breaker_state`` (the full state; for logging and the repair step, not for the agents).
+
+A joint action that breaks a constraint is rolled back and rewarded with ``penalty`` (the paper's
+M) in both modes, so the grid never stays in a violating state; with ``end_on_violation`` the
+episode also terminates. Episodes start from the post-outage state and are truncated after
+``horizon`` steps.
+"""
+
+from __future__ import annotations
+
+import functools
+import numbers
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from ..errors import ConfigError
+from ..grid import FeederSpec, RestorationGrid, SpecError
+
+CENTRAL = "central"
+ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
+             "reward", "done", "terminated", "truncated", "next")
+
+
+class RestorationEnv(EnvBase):
+    """Breaker-switching restoration on one feeder; owns its OpenDSS engine (build it per process).
+
+    Args:
+        grid: a ``RestorationGrid``, a ``FeederSpec``, or a bundled spec name / YAML path.
+        grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
+        horizon: steps per episode.
+        masked: emit the grid's action masks; ``False`` emits all-True masks (the paper's "pure" agents).
+        single_agent: one group ``"central"`` controlling every breaker.
+        noop: append a do-nothing action to every group's action space.
+        penalty: reward M of a joint action that breaks a constraint (the action is rolled back).
+        end_on_violation: such a joint action also terminates the episode.
+        seed: seed of the generator ``rand_action`` uses; ``None`` draws one from torch's global RNG.
+    """
+
+    batch_locked = True
+
+    def __init__(self, grid: RestorationGrid | FeederSpec | str | Path = "ieee13", *,
+                 grid_kwargs: Mapping | None = None, horizon: int = 10, masked: bool = True,
+                 single_agent: bool = False, noop: bool = False, penalty: float = -1.0,
+                 end_on_violation: bool = False, seed: int | None = None):
+        super().__init__(device="cpu", batch_size=())
+        if not isinstance(horizon, numbers.Integral) or isinstance(horizon, bool) or horizon < 1:
+            raise ConfigError(f"env.horizon: expected a positive integer, got {horizon!r}")
+        if not isinstance(penalty, numbers.Real) or isinstance(penalty, bool) or not np.isfinite(penalty):
+            raise ConfigError(f"env.penalty: expected a finite number, got {penalty!r}")
+        for key, value in (("masked", masked), ("single_agent", single_agent), ("noop", noop),
+                           ("end_on_violation", end_on_violation)):
+            if not isinstance(value, bool):
+                raise ConfigError(f"env.{key}: expected true or false, got {value!r}")
+        if isinstance(grid, RestorationGrid):
+            if grid_kwargs:
+                raise ConfigError("grid_kwargs: only used when the env builds its own grid")
+            self.grid = grid
+        else:
+            self.grid = RestorationGrid(grid, **dict(grid_kwargs or {}))
+        self.horizon, self.masked, self.single_agent = int(horizon), masked, single_agent
+        self.noop, self.penalty, self.end_on_violation = noop, float(penalty), end_on_violation
+
+        g = self.grid
+        n = len(g.breaker_names)
+        if single_agent:
+            self.group_breakers = {CENTRAL: list(range(n))}
+        else:
+            self.group_breakers = dict(zip(g.microgrid_names, g.microgrid_breakers))
+            for name in self.group_breakers:
+                if name in ROOT_KEYS:
+                    raise SpecError(f"{g.spec.source}: microgrids: name '{name}' is reserved by the environment")
+        self.group_names = list(self.group_breakers)
+        self.n_actions = {k: 2 * len(b) + self.noop for k, b in self.group_breakers.items()}
+        # Index of each group's actions in the feeder-wide [close b0, open b0, ...] mask.
+        self._mask_index = {k: np.array([2 * i + j for i in b for j in (0, 1)], dtype=np.int64)
+                            for k, b in self.group_breakers.items()}
+        self._breaker_index = {k: torch.tensor(b, dtype=torch.int64) for k, b in self.group_breakers.items()}
+        self._feeder_mask = functools.lru_cache(maxsize=g.cache_info().maxsize)(self._solve_feeder_mask)
+        self._make_specs(n)
+
+        self._rng = torch.Generator()
+        self._set_seed(int(torch.randint(0, 2**62, ())) if seed is None else seed)
+        self._state = g.post_outage_state
+        self._result = g.evaluate(self._state)
+        self._t = 0
+        self._violations = 0
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self, n: int) -> None:
+        groups = {
+            k: Composite(observation=Binary(len(b), dtype=torch.float32),
+                         action_mask=Binary(self.n_actions[k], dtype=torch.bool))
+            for k, b in self.group_breakers.items()}
+        self.observation_spec = Composite(
+            **groups,
+            restored_kw=Unbounded((1,), dtype=torch.float32),
+            restored_weighted=Unbounded((1,), dtype=torch.float32),
+            violation=Categorical(2, (1,), dtype=torch.bool),
+            violation_count=Unbounded((1,), dtype=torch.int64),
+            breaker_state=Binary(n, dtype=torch.int8),
+        )
+        self.action_spec = Composite(
+            {k: Composite(action=Categorical(self.n_actions[k])) for k in self.group_names})
+        self.reward_spec = Unbounded((1,), dtype=torch.float32)
+        self.done_spec = Composite(
+            done=Categorical(2, (1,), dtype=torch.bool),
+            terminated=Categorical(2, (1,), dtype=torch.bool),
+            truncated=Categorical(2, (1,), dtype=torch.bool),
+        )
+
+    # ------------------------------------------------------------------ masks and the joint oracle
+    def _solve_feeder_mask(self, state: tuple[int, ...]) -> np.ndarray:
+        """[close b0, open b0, ...] validity for the whole feeder, one cached evaluation per breaker."""
+        closed = np.array(state, dtype=bool)
+        flip_ok = np.array([self.grid.evaluate(state[:i] + (1 - s,) + state[i + 1:]).feasible
+                            for i, s in enumerate(state)], dtype=bool)
+        return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
+
+    def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Per-group bool masks for ``state`` (default: the current state); all True when unmasked."""
+        state = self._current(state)
+        feeder = self._feeder_mask(state) if self.masked else None
+        masks = {}
+        for k in self.group_names:
+            m = torch.ones(self.n_actions[k], dtype=torch.bool)
+            if feeder is not None:
+                m[:len(self._mask_index[k])] = torch.from_numpy(feeder[self._mask_index[k]])
+            masks[k] = m
+        return masks
+
+    def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
+        """The breaker state after one joint action, without touching the env.
+
+        ``actions``: a mapping group -> action index (int or tensor), a TensorDict holding
+        ``(group, "action")``, or a sequence of indices in ``group_names`` order.
+        ``state``: the state to act on (e.g. a row of ``breaker_state``); default the current one.
+        """
+        nxt = list(self._current(state))
+        for k, a in zip(self.group_names, self._action_indices(actions)):
+            if not 0 <= a < self.n_actions[k]:
+                raise ValueError(f"action {a} of group '{k}' is outside 0..{self.n_actions[k] - 1}")
+            if a < 2 * len(self.group_breakers[k]):  # else the no-op
+                nxt[self.group_breakers[k][a // 2]] = 1 - a % 2
+        return tuple(nxt)
+
+    def is_joint_valid(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> bool:
+        """Whether the joint action leads to a feasible grid (cached power flow)."""
+        return self.grid.evaluate(self.joint_next_state(actions, state)).feasible
+
+    def _action_indices(self, actions) -> list[int]:
+        if isinstance(actions, TensorDictBase):
+            return [int(actions.get((k, "action"))) for k in self.group_names]
+        if isinstance(actions, Mapping):
+            missing = set(self.group_names) - set(actions)
+            if missing:
+                raise ValueError(f"joint action lacks groups {sorted(missing)}")
+            return [int(actions[k]) for k in self.group_names]
+        actions = [int(a) for a in actions]
+        if len(actions) != len(self.group_names):
+            raise ValueError(f"joint action has {len(actions)} entries, the env has {len(self.group_names)} groups")
+        return actions
+
+    def _current(self, state) -> tuple[int, ...]:
+        if state is None:
+            return self._state
+        if isinstance(state, torch.Tensor):
+            state = state.reshape(-1).tolist()
+        state = tuple(int(s) for s in state)
+        if len(state) != len(self.grid.breaker_names):
+            raise ValueError(f"state has {len(state)} breakers, the feeder has {len(self.grid.breaker_names)}")
+        return state
+
+    @property
+    def breaker_state(self) -> tuple[int, ...]:
+        return self._state
+
+    def cache_clear(self) -> None:
+        """Forget every power flow and mask (the benchmark's cold start)."""
+        self.grid.cache_clear()
+        self._feeder_mask.cache_clear()
+
+    # ------------------------------------------------------------------ EnvBase
+    def _observe(self, violation: bool) -> TensorDict:
+        state = torch.tensor(self._state, dtype=torch.int8)
+        obs = state.to(torch.float32)
+        masks = self.action_masks()
+        # _new_unsafe skips per-leaf checks (as TorchRL's own gym wrapper does): every leaf is built here.
+        out = {k: TensorDict._new_unsafe({"observation": obs[self._breaker_index[k]], "action_mask": masks[k]},
+                                         batch_size=(), device=self.device)
+               for k in self.group_names}
+        out.update(
+            restored_kw=torch.tensor([self._result.restored_kw], dtype=torch.float32),
+            restored_weighted=torch.tensor([self._result.restored_weighted], dtype=torch.float32),
+            violation=torch.tensor([violation]),
+            violation_count=torch.tensor([self._violations]),
+            breaker_state=state,
+        )
+        return TensorDict._new_unsafe(out, batch_size=(), device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
+        self._state = self.grid.post_outage_state
+        self._result = self.grid.evaluate(self._state)
+        self._t = 0
+        self._violations = 0
+        out = self._observe(False)
+        false = torch.zeros(1, dtype=torch.bool)
+        out.update(done=false, terminated=false.clone(), truncated=false.clone())
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDict:
+        nxt = self.joint_next_state(tensordict)
+        result = self.grid.evaluate(nxt)
+        violation = not result.feasible
+        if violation:  # roll back: the state and its result stay
+            self._violations += 1
+            reward = self.penalty
+        else:
+            self._state, self._result = nxt, result
+            reward = result.restored_weighted / self.grid.controllable_kw
+        self._t += 1
+        terminated = violation and self.end_on_violation
+        truncated = self._t >= self.horizon
+        out = self._observe(violation)
+        out.update(reward=torch.tensor([reward], dtype=torch.float32),
+                   done=torch.tensor([terminated or truncated]),
+                   terminated=torch.tensor([terminated]),
+                   truncated=torch.tensor([truncated]))
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self._rng.manual_seed(int(seed))
+
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """Uniform over each group's valid actions (its ``action_mask``), from the env's seeded generator."""
+        if tensordict is None:
+            tensordict = TensorDict({}, batch_size=self.batch_size)
+        for k in self.group_names:
+            mask = tensordict.get((k, "action_mask"), None)
+            if mask is None:
+                mask = self.action_masks()[k]
+            flat = mask.reshape(-1, mask.shape[-1]).to(torch.float32)
+            action = torch.multinomial(flat, 1, generator=self._rng).reshape(mask.shape[:-1])
+            tensordict.set((k, "action"), action)
+        return tensordict

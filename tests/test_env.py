@@ -1,0 +1,262 @@
+"""RestorationEnv on the real IEEE13 OpenDSS model and real TorchRL machinery."""
+
+from __future__ import annotations
+
+import functools
+import pickle
+
+import pytest
+import torch
+import yaml
+from hydra import compose, initialize_config_module
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from marl_restore.build import env_factory, make_env
+from marl_restore.env import RestorationEnv
+from marl_restore.errors import ConfigError
+from marl_restore.grid import RestorationGrid, SpecError, parse_spec
+from marl_restore.grid.spec import spec_path
+
+# IEEE13 breaker order: mg1 = cb646 cb645 cb634 cb670, mg2 = cb611 cb652 cb671 cb692 cb675.
+CLOSE = [0, 2, 4, 6, 8]  # "close the k-th breaker of the group"
+
+
+@pytest.fixture(scope="module")
+def reference() -> RestorationGrid:
+    """A second engine: every reported figure is checked against an independent fresh solve."""
+    return RestorationGrid("ieee13")
+
+
+@pytest.fixture(scope="module")
+def envs() -> dict:
+    return {(sa, noop): RestorationEnv("ieee13", single_agent=sa, noop=noop, horizon=10, seed=0)
+            for sa in (False, True) for noop in (False, True)}
+
+
+def play(env: RestorationEnv, joint_actions: list[dict]) -> list[dict]:
+    """Step a single env through the given joint actions, recording what it reports."""
+    td = env.reset()
+    out = []
+    for actions in joint_actions:
+        for group, a in actions.items():
+            td[group, "action"] = torch.tensor(a)
+        td = env.step(td)
+        nxt = td["next"]
+        out.append({"state": nxt["breaker_state"].tolist(), "reward": nxt["reward"].item(),
+                    "violation": nxt["violation"].item(), "count": nxt["violation_count"].item()})
+        td = step_mdp(td)
+    return out
+
+
+@pytest.mark.parametrize("single_agent", [False, True])
+@pytest.mark.parametrize("masked", [True, False])
+def test_check_env_specs(single_agent, masked):
+    env = RestorationEnv("ieee13", single_agent=single_agent, masked=masked, seed=0)
+    check_env_specs(env)
+    check_env_specs(RestorationEnv(env.grid, single_agent=single_agent, masked=masked, noop=True, seed=1))
+
+
+def test_groups_keys_and_sizes(envs):
+    multi, central, multi_noop = envs[False, False], envs[True, False], envs[False, True]
+    assert multi.group_names == ["mg1", "mg2"]
+    assert multi.n_actions == {"mg1": 8, "mg2": 10} and multi_noop.n_actions == {"mg1": 9, "mg2": 11}
+    assert central.group_names == ["central"] and central.n_actions == {"central": 18}
+    td = multi.reset()
+    assert td["mg1", "observation"].dtype == torch.float32 and td["mg1", "observation"].shape == (4,)
+    assert td["mg2", "action_mask"].dtype == torch.bool and td["mg2", "action_mask"].shape == (10,)
+    assert td["breaker_state"].tolist() == [0] * 9
+    assert td["violation_count"].item() == 0 and not td["done"].item()
+    assert multi.full_action_spec["mg2", "action"].n == 10
+
+
+def test_masks_are_single_action_feasibility(envs, reference):
+    env = envs[False, True]
+    # A state where closing cb634 (mg1 action 4) alone overloads the DERs.
+    state = (0, 0, 0, 0, 0, 1, 1, 1, 1)
+    masks = env.action_masks(state)
+    assert not masks["mg1"][4] and masks["mg1"][-1]  # the no-op is always valid
+    for group, breakers in env.group_breakers.items():
+        for local, k in enumerate(breakers):
+            for a, closed in ((2 * local, 1), (2 * local + 1, 0)):
+                nxt = list(state)
+                nxt[k] = closed
+                assert masks[group][a].item() == reference.evaluate_fresh(nxt).feasible, (group, a)
+    assert not envs[False, False].action_masks(state)["mg1"][4]
+    unmasked = RestorationEnv(env.grid, masked=False)
+    assert all(m.all() for m in unmasked.action_masks(state).values())
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), single_agent=st.booleans(), noop=st.booleans())
+def test_masked_random_play_never_leaves_the_feasible_set(envs, reference, data, single_agent, noop):
+    env = envs[single_agent, noop]
+    td = env.reset()
+    for _ in range(env.horizon):
+        state = tuple(td["breaker_state"].tolist())
+        for group in env.group_names:
+            valid = td[group, "action_mask"].nonzero().flatten().tolist()
+            td[group, "action"] = torch.tensor(data.draw(st.sampled_from(valid)))
+        proposed = env.joint_next_state(td)
+        td = env.step(td)
+        nxt = td["next"]
+        now = tuple(nxt["breaker_state"].tolist())
+        fresh = reference.evaluate_fresh(now)
+        assert fresh.feasible, fresh.violations
+        assert nxt["restored_kw"].item() == pytest.approx(fresh.restored_kw, rel=1e-5, abs=1e-3)
+        assert nxt["restored_weighted"].item() == pytest.approx(fresh.restored_weighted, rel=1e-6)
+        for group, breakers in env.group_breakers.items():
+            assert nxt[group, "observation"].tolist() == [float(now[k]) for k in breakers]
+        # Single actions are masked exactly; a joint of individually valid actions may still be invalid.
+        joint_ok = reference.evaluate_fresh(proposed).feasible
+        assert nxt["violation"].item() == (not joint_ok)
+        if single_agent:
+            assert joint_ok
+        if joint_ok:
+            assert now == proposed
+            assert nxt["reward"].item() == pytest.approx(fresh.restored_weighted / env.grid.controllable_kw, rel=1e-6)
+        else:
+            assert now == state and nxt["reward"].item() == env.penalty
+        td = step_mdp(td)
+    assert td["done"].item() and td["truncated"].item() and not td["terminated"].item()
+
+
+def test_unmasked_violations_are_penalized_counted_and_rolled_back():
+    env = RestorationEnv("ieee13", masked=False, single_agent=True, penalty=-2.5, horizon=20)
+    # Closing cb646..cb671 in order stays feasible (2448 kW); cb692 then overloads the 2600 kW of PV.
+    steps = [{"central": a} for a in (0, 2, 4, 6, 8, 10, 12)] + [{"central": 14}] * 2 + [{"central": 1}]
+    out = play(env, steps)
+    assert [o["violation"] for o in out] == [False] * 7 + [True, True, False]
+    assert [o["count"] for o in out] == [0] * 7 + [1, 2, 2]
+    closed7 = [1] * 7 + [0, 0]
+    assert out[6]["state"] == out[7]["state"] == out[8]["state"] == closed7
+    assert out[7]["reward"] == out[8]["reward"] == -2.5
+    assert out[9]["state"] == [0] + [1] * 6 + [0, 0] and out[9]["reward"] > 0
+    assert env.reset()["violation_count"].item() == 0
+
+
+def test_end_on_violation_terminates():
+    env = RestorationEnv("ieee13", masked=False, single_agent=True, end_on_violation=True, horizon=20)
+    td = env.reset()
+    for a in (0, 2, 4, 6, 8, 10, 12, 14):
+        td["central", "action"] = torch.tensor(a)
+        td = env.step(td)
+        if td["next", "done"].item():
+            break
+        td = step_mdp(td)
+    assert a == 14 and td["next", "terminated"].item() and td["next", "violation"].item()
+    assert td["next", "breaker_state"].tolist() == [1] * 7 + [0, 0]  # rolled back, not left violating
+
+
+def test_masked_env_rolls_back_a_jointly_invalid_action(envs):
+    env = envs[False, False]
+    # mg1 closes cb646 cb645 cb634, mg2 cb611 cb652 cb671 (2248 kW); then cb670 + cb692 exceed 2600 kW.
+    td = env.reset()
+    for i in range(3):
+        td.update({g: {"action": torch.tensor(CLOSE[i])} for g in env.group_names})
+        td = step_mdp(env.step(td))
+    before = td["breaker_state"].tolist()
+    assert before == [1, 1, 1, 0, 1, 1, 1, 0, 0]
+    masks = {g: td[g, "action_mask"] for g in env.group_names}
+    assert masks["mg1"][CLOSE[3]] and masks["mg2"][CLOSE[3]]  # each valid alone ...
+    joint = {"mg1": CLOSE[3], "mg2": CLOSE[3]}
+    assert not env.is_joint_valid(joint)  # ... but not together
+    assert env.is_joint_valid({"mg1": CLOSE[3], "mg2": 1})
+    td.update({g: {"action": torch.tensor(a)} for g, a in joint.items()})
+    nxt = env.step(td)["next"]
+    assert nxt["violation"].item() and nxt["violation_count"].item() == 1
+    assert nxt["breaker_state"].tolist() == before
+
+
+def test_joint_oracle_inputs(envs):
+    env = envs[False, True]
+    env.reset()
+    state = [1, 0, 0, 0, 0, 0, 1, 0, 0]
+    assert env.joint_next_state({"mg1": 1, "mg2": 0}, state) == (0, 0, 0, 0, 1, 0, 1, 0, 0)
+    assert env.joint_next_state([8, 10], torch.tensor(state)) == tuple(state)  # both no-ops
+    assert env.joint_next_state((torch.tensor(2), 8)) == (0, 1, 0, 0, 0, 0, 0, 0, 1)  # current state
+    assert env.breaker_state == (0,) * 9  # the oracle never moves the env
+    with pytest.raises(ValueError, match="outside"):
+        env.joint_next_state({"mg1": 9, "mg2": 0})
+    with pytest.raises(ValueError, match="lacks"):
+        env.joint_next_state({"mg1": 0})
+    assert envs[True, False].joint_next_state([17], (0,) * 9) == (0,) * 9  # open the open cb675: unchanged
+
+
+def test_rand_action_respects_masks_and_seed(envs):
+    env = envs[False, False]
+    td = env.reset()
+    td["mg1", "action_mask"] = torch.tensor([False, False, True, False, False, False, False, True])
+    picks = {env.rand_action(td.clone())["mg1", "action"].item() for _ in range(200)}
+    assert picks == {2, 7}
+    env.set_seed(7)
+    a = env.rollout(10)
+    env.set_seed(7)
+    b = env.rollout(10)
+    twin = RestorationEnv("ieee13", seed=7)
+    c = twin.rollout(10)
+    assert (a == b).all() and (a == c).all()
+    env.set_seed(8)
+    d = env.rollout(10)
+    assert not (a["mg1", "action"] == d["mg1", "action"]).all() or not (a["mg2", "action"] == d["mg2", "action"]).all()
+
+
+def test_horizon_truncates():
+    env = RestorationEnv("ieee13", horizon=4, seed=0)
+    r = env.rollout(50)
+    assert r.shape == (4,)
+    assert r["next", "truncated"].squeeze(-1).tolist() == [False, False, False, True]
+    assert not r["next", "terminated"].any()
+
+
+SCRIPTS = [  # per step: (mg1, mg2) actions of copy 0 and copy 1
+    [(0, 0), (2, 2), (4, 4), (6, 6)],  # the last joint action is invalid: rolled back in the worker
+    [(1, 8), (0, 4), (3, 9), (2, 2)],
+]
+
+
+@pytest.mark.parametrize("batched", [SerialEnv, ParallelEnv])
+def test_batched_envs_match_a_single_env(batched):
+    factory = functools.partial(RestorationEnv, "ieee13", horizon=4)
+    single = factory()
+    expected = [play(single, [{"mg1": s[0], "mg2": s[1]} for s in script]) for script in SCRIPTS]
+    env = batched(2, factory)
+    try:
+        td = env.reset()
+        for t in range(4):
+            for g, col in (("mg1", 0), ("mg2", 1)):
+                td[g, "action"] = torch.tensor([SCRIPTS[0][t][col], SCRIPTS[1][t][col]])
+            td = env.step(td)
+            for i in range(2):
+                nxt = td["next"][i]
+                assert nxt["breaker_state"].tolist() == expected[i][t]["state"]
+                assert nxt["reward"].item() == pytest.approx(expected[i][t]["reward"])
+                assert nxt["violation_count"].item() == expected[i][t]["count"]
+            td = step_mdp(td)
+        assert td["done"].all() and expected[0][-1]["count"] == 1
+    finally:
+        env.close()
+
+
+def test_hydra_config_builds_picklable_factory():
+    with initialize_config_module("marl_restore.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["env.single_agent=true", "env.horizon=3", "env.penalty=-5"])
+        factory = pickle.loads(pickle.dumps(env_factory(cfg)))
+        env = factory()
+        assert env.group_names == ["central"] and env.horizon == 3 and env.penalty == -5.0
+        assert make_env(cfg).rollout(10).shape == (3,)
+        with pytest.raises(ConfigError, match="env.bogus"):
+            make_env(compose("config", overrides=["+env.bogus=1"]))
+        with pytest.raises(ConfigError, match="env.horizon"):
+            make_env(compose("config", overrides=["env.horizon=0"]))
+        with pytest.raises(ConfigError, match="env.masked"):
+            make_env(compose("config", overrides=["env.masked=maybe"]))
+
+
+def test_reserved_group_name_is_a_spec_error():
+    data = yaml.safe_load(spec_path("ieee13").read_text())
+    data["microgrids"][0]["name"] = "reward"
+    with pytest.raises(SpecError, match="reserved"):
+        RestorationEnv(parse_spec(data, source="renamed.yaml"))

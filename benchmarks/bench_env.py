@@ -75,7 +75,6 @@ def bench(name: str, args) -> None:
     _, warm_s, _, _ = run(env, steps, args.seed, float("inf"))
     new = grid.cache_info().misses - before.misses
     print(f"  warm: {steps / warm_s:9.1f} steps/s  ({steps} steps in {warm_s:.2f} s, {new} new power flows)")
-    print(f"  cost of a power flow in a step: {1e3 * (cold_s - warm_s) / max(solves, 1):.2f} ms")
     print(f"  is_joint_valid (warm): {oracle_us(env):.1f} us/call")
 
 

@@ -6,9 +6,28 @@ defaults:
   - _self_
   - feeder: ieee13
   - env: default
+  - agent: dqn
 
-task: optimum        # fetch_feeders | optimum  (train, evaluate, benchmark arrive with their issues)
+task: train          # train | optimum | fetch_feeders
 seed: 0
+experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
+
+train:
+  episodes: 150        # the embedded default is a short run; experiments set the paper's budgets
+  eps_max: 1.0         # epsilon = eps_min + (eps_max - eps_min) * exp(-eps_decay * episode)
+  eps_min: 0.01
+  eps_decay: 0.03
+  warmup_frames: 64    # transitions in each buffer before the first gradient step
+  updates_per_episode: 10   # gradient steps per agent after each collected episode
+  eval_every: 10       # greedy decentralized check of the policy (cached power flows), episodes
+  target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
+  checkpoint_every: 50
+  log_every: 25        # episodes per batched MLflow write
+  torch_threads: 1
+  progress: true
+
+tracking:
+  uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory
 
 feeders:
   root: null         # folder holding 13Bus/ 123Bus/ 8500-Node/; null = $MARL_RESTORE_FEEDERS or the user cache

@@ -24,7 +24,13 @@ def _optimum(cfg: DictConfig) -> dict:
     return optimum_task(cfg)
 
 
-TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum}
+def _train(cfg: DictConfig) -> dict:
+    from .loops.train import train_task
+
+    return train_task(cfg)
+
+
+TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train}
 
 
 def run_task(cfg: DictConfig) -> dict:

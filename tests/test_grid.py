@@ -88,7 +88,7 @@ def test_reset_restores_the_post_outage_state(grid):
         assert grid.dss.CktElement.IsOpen(1, 0)
 
 
-@pytest.mark.parametrize("coupling, weighted", [("networked", 2593.0), ("isolated", 2320.0)])
+@pytest.mark.parametrize("coupling, weighted", [("networked", 2563.0), ("isolated", 2320.0)])
 def test_enumeration_agrees_with_an_independent_check(coupling, weighted):
     found = enumerate_optimum(RestorationGrid("ieee13", coupling=coupling))
     best = found["best"]

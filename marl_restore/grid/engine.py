@@ -63,6 +63,11 @@ class RestorationGrid:
         folder = ensure_feeder(self.spec.feeder_dir, feeders_root, verify_files=verify_feeders)
         self.dss = opendssdirect.NewContext()
         self._compile(folder.parent / self.spec.master)
+        if self.spec.bus_coords:
+            coords = folder.parent / self.spec.bus_coords
+            if not coords.is_file():
+                raise self._error("bus_coords", f"file not found: {coords}")
+            self._cmd(f'buscoords "{coords}"')
         self._build()
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
@@ -183,6 +188,7 @@ class RestorationGrid:
             self._cmd(f"open {el} term=1")
         self._cmd("vsource.source.enabled=false")
         self._cmd("set controlmode=off")
+        self._set_controls()
         for el in spec.ties:
             self._cmd(f"{'close' if spec.coupling == 'networked' else 'open'} {el} term=1")
         for b in self._breaker_elements:
@@ -192,6 +198,23 @@ class RestorationGrid:
                 self._cmd(f"open line.{d.name}_gfm term=1")
 
         self._build_sections()
+
+    def _set_controls(self) -> None:
+        """Regulator taps and capacitor states for the restoration (controllers stay off)."""
+        dss, controls = self.dss, self.spec.controls
+        if controls.regulator_taps == "neutral":
+            for name in dss.RegControls.AllNames():
+                dss.RegControls.Name(name)
+                dss.Transformers.Name(dss.RegControls.Transformer())
+                dss.Transformers.Wdg(dss.RegControls.Winding())
+                dss.Transformers.Tap(1.0)
+        if controls.capacitors != "base_case":
+            for name in dss.Capacitors.AllNames():
+                dss.Capacitors.Name(name)
+                if controls.capacitors == "open":
+                    dss.Capacitors.Open()
+                else:
+                    dss.Capacitors.Close()
 
     def _build_sections(self) -> None:
         """Sections: buses joined by elements that never switch; breakers and ties join sections."""
@@ -229,7 +252,8 @@ class RestorationGrid:
             return section_of[a], section_of[b]
 
         self._breaker_ends = [ends(e) for e in self._breaker_elements]
-        self._tie_ends = [ends(e) for e in spec.ties] if spec.coupling == "networked" else []
+        all_tie_ends = [ends(e) for e in spec.ties]
+        self._tie_ends = all_tie_ends if spec.coupling == "networked" else []
 
         # Loads: explicit per breaker, or every load in the section behind a line breaker (bus2 side).
         load_bus = {}
@@ -259,15 +283,25 @@ class RestorationGrid:
         self.load_weight = np.array(weight)
         for name in set(load_bus) - set(controlled):
             self._cmd(f"load.{name}.enabled=false")
+        if spec.load_model == "constant_power":
+            for name in controlled:
+                self._cmd(f"load.{name}.model=1")
 
         # DERs
         self.der_section = [section_of[d.bus.split(".")[0]] for d in spec.ders]
         self.der_kw_cap = np.array([d.kw for d in spec.ders])
         self.der_kva_cap = np.array([d.kva for d in spec.ders])
         self._gfm = [d.mode == "grid_forming" for d in spec.ders]
+        self.bus_coords = {}  # bus -> (x, y) from the feeder's BusCoords, for maps
+        for bus in dss.Circuit.AllBusNames():
+            dss.Circuit.SetActiveBus(bus)
+            if dss.Bus.Coorddefined():
+                self.bus_coords[bus.lower()] = (dss.Bus.X(), dss.Bus.Y())
+        self._disable_dead_sections(self._breaker_ends + all_tie_ends)
 
         # Vectorised reads: node -> section, PD element kinds.
         gfm_buses = {f"{d.name}_gfm" for d in spec.ders}
+        self._cmd("makebuslist")  # the bus list is rebuilt (reordered) after elements are added
         nodes = dss.Circuit.AllNodeNames()
         self._node_section = np.array([
             -1 if n.split(".")[0] in gfm_buses else section_of.get(n.split(".")[0], -1) for n in nodes])
@@ -276,13 +310,61 @@ class RestorationGrid:
         ideal |= gfm_lines
         self._line_mask = np.array([n.startswith("line.") and n not in ideal for n in pd_names])
         self._xfmr_mask = np.array([n.startswith("transformer.") for n in pd_names])
+        emerg_per_norm = []  # % of emergency rating = % of normal x normal / emergency amps (one read)
+        for name in pd_names:
+            dss.Circuit.SetActiveElement(name)
+            emerg = dss.CktElement.EmergAmps()
+            emerg_per_norm.append(dss.CktElement.NormalAmps() / emerg if emerg > 0 else 0.0)
+        self._emerg_per_norm = np.array(emerg_per_norm)
 
         # Microgrid bookkeeping for agents.
         index = {n: i for i, n in enumerate(self.breaker_names)}
         self.microgrid_names = [mg.name for mg in spec.microgrids]
         self.microgrid_breakers = [[index[b.name] for b in mg.breakers] for mg in spec.microgrids]
 
+    def _disable_dead_sections(self, links: list[tuple[int, int]]) -> None:
+        """Take out of the solve every element no DER can ever reach (any breaker or tie state).
+
+        Such parts only ever carry zero voltage; on IEEE8500 they are half the nodes, and the
+        solve time after a breaker operation scales with the node count.
+        """
+        dss = self.dss
+        uf = UnionFind(range(self.n_sections))
+        for a, b in links:
+            uf.union(a, b)
+        live_roots = {uf[s] for s in self.der_section}
+        live = {s for s in range(self.n_sections) if uf[s] in live_roots}
+        dead = []
+        for name in dss.Circuit.AllElementNames():
+            if name.lower().startswith(("vsource.", "load.")):
+                continue
+            dss.Circuit.SetActiveElement(name)
+            sections = {self.section_of.get(b.split(".")[0].lower()) for b in dss.CktElement.BusNames()} - {None}
+            if sections and not sections & live and dss.CktElement.Enabled():
+                dead.append(name)
+        for name in dead:
+            self._cmd(f"{name}.enabled=false")
+
     # ------------------------------------------------------------------ facts
+    @property
+    def breaker_elements(self) -> list[str]:
+        """OpenDSS element of each breaker (``line.<name>``), in breaker order."""
+        return list(self._breaker_elements)
+
+    @property
+    def breaker_sections(self) -> list[tuple[int, int]]:
+        """(bus1-side section, bus2-side section) of each breaker."""
+        return list(self._breaker_ends)
+
+    @property
+    def tie_sections(self) -> list[tuple[int, int]]:
+        """Sections joined by the ties that are closed in this coupling mode (none when isolated)."""
+        return list(self._tie_ends)
+
+    @property
+    def der_grid_forming(self) -> list[bool]:
+        return list(self._gfm)
+
     @property
     def available_kw(self) -> float:
         return float(self.der_kw_cap.sum())
@@ -342,7 +424,11 @@ class RestorationGrid:
         energized_sections: set[int] = set()
         reference = {}  # island index -> DER index
         members: dict[int, list[int]] = {}
-        for k, isl in enumerate(self.islands(state)):
+        islands = self.islands(state)
+        island_of = np.empty(self.n_sections, dtype=np.int64)
+        for k, isl in enumerate(islands):
+            island_of[list(isl)] = k
+        for k, isl in enumerate(islands):
             ders = [i for i, s in enumerate(self.der_section) if s in isl]
             gfm = [i for i in ders if self._gfm[i]]
             if not gfm:
@@ -358,11 +444,11 @@ class RestorationGrid:
                     self._applied_gfm[d.name] = on
 
         load_on = np.isin(self.load_section, list(energized_sections))
-        isl_of_section = {s: k for k, isl in enumerate(self.islands(state)) for s in isl}
+        load_island = island_of[self.load_section]
         p_target = np.zeros(len(self.der_names))
         q_target = np.zeros(len(self.der_names))
         for k, ders in members.items():
-            in_island = load_on & np.array([isl_of_section[s] == k for s in self.load_section], dtype=bool)
+            in_island = load_on & (load_island == k)
             share = self.der_kw_cap[ders] / self.der_kw_cap[ders].sum()
             p_target[ders] = share * self.load_rated_kw[in_island].sum()
             q_target[ders] = share * self.load_rated_kvar[in_island].sum()
@@ -424,10 +510,15 @@ class RestorationGrid:
         losses = dss.Circuit.Losses()[0] / 1000.0
         served = float(p_out.sum() - losses)
 
+        pct_norm = None
+
         def loading(mode: str, mask: np.ndarray) -> float:
+            nonlocal pct_norm
             if mode == "ignore" or not mask.any():
                 return 0.0
-            pct = np.asarray(dss.PDElements.AllPctNorm(False) if mode == "normal" else dss.PDElements.AllPctEmerg(False))
+            if pct_norm is None:
+                pct_norm = np.asarray(dss.PDElements.AllPctNorm(False))
+            pct = pct_norm if mode == "normal" else pct_norm * self._emerg_per_norm
             return float(pct[mask].max())
 
         line_load = loading(lim.line_rating, self._line_mask)

@@ -17,6 +17,9 @@ import yaml
 COUPLING_MODES = ("networked", "isolated")
 RATING_MODES = ("normal", "emergency", "ignore")
 DER_MODES = ("grid_forming", "pq")
+LOAD_MODELS = ("constant_power", "stock")
+REGULATOR_TAPS = ("base_case", "neutral")
+CAPACITOR_STATES = ("base_case", "open", "closed")
 
 
 class SpecError(ValueError):
@@ -63,6 +66,14 @@ class LimitsSpec:
 
 
 @dataclass(frozen=True)
+class ControlsSpec:
+    """Voltage-control devices during the restoration (their controllers are off either way)."""
+
+    regulator_taps: str = "base_case"  # base_case: taps where the substation-fed base case left them
+    capacitors: str = "base_case"  # base_case | open | closed
+
+
+@dataclass(frozen=True)
 class FeederSpec:
     name: str
     master: str  # relative to the feeder cache root, e.g. 13Bus/IEEE13Nodeckt.dss
@@ -72,6 +83,11 @@ class FeederSpec:
     coupling: str = "networked"
     ties: tuple[str, ...] = ()  # closed when networked, open when isolated
     limits: LimitsSpec = field(default_factory=LimitsSpec)
+    controls: ControlsSpec = field(default_factory=ControlsSpec)
+    bus_coords: str | None = None  # relative to the feeder cache root; None = what the master loads
+    # constant_power: restored loads draw their rated kW/kvar (the paper's power balance, eq. 2b);
+    # stock: keep each load's own OpenDSS model (voltage-dependent loads draw less when voltage sags)
+    load_model: str = "constant_power"
     source: str = "spec"  # file the spec came from, for error messages
 
     @property
@@ -163,7 +179,8 @@ def _der(where: str, data) -> DERSpec:
 
 
 def parse_spec(data, source: str = "spec") -> FeederSpec:
-    top = {"name", "master", "outage", "coupling", "limits", "microgrids", "ders", "description"}
+    top = {"name", "master", "outage", "coupling", "limits", "microgrids", "ders", "description", "load_model", "controls",
+           "bus_coords"}
     _keys(source, data, top, {"name", "master", "outage", "microgrids", "ders"})
 
     coupling = data.get("coupling") or {}
@@ -185,6 +202,17 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
                                    limits_data.get("transformer_rating", "normal"), RATING_MODES),
         der_tolerance=_number(f"{source}: limits.der_tolerance", limits_data.get("der_tolerance", 1e-5), True),
     )
+
+    controls_data = _keys(f"{source}: controls", data.get("controls") or {}, {"regulator_taps", "capacitors"})
+    controls = ControlsSpec(
+        regulator_taps=_choice(f"{source}: controls.regulator_taps",
+                               controls_data.get("regulator_taps", "base_case"), REGULATOR_TAPS),
+        capacitors=_choice(f"{source}: controls.capacitors", controls_data.get("capacitors", "base_case"),
+                           CAPACITOR_STATES),
+    )
+    bus_coords = data.get("bus_coords")
+    if bus_coords is not None and not isinstance(bus_coords, str):
+        raise SpecError(f"{source}: bus_coords: expected a file path relative to the feeder root, got {bus_coords!r}")
 
     if not isinstance(data["ders"], list) or not data["ders"]:
         raise SpecError(f"{source}: ders: expected a non-empty list")
@@ -234,6 +262,8 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         coupling=mode,
         ties=_name_list(f"{source}: coupling.ties", coupling.get("ties")),
         limits=limits,
+        controls=controls,
+        bus_coords=bus_coords,
         source=source,
     )
 

@@ -1,0 +1,15 @@
+# Independent DQN per agent (marl_restore.agents.DQNConfig mirrors these keys).
+hidden: [64, 64]       # MLP hidden layer sizes
+lr: 1.0e-3             # Adam learning rate
+gamma: 0.9             # discount
+double_dqn: true
+loss_function: l2      # l2 | l1 | smooth_l1
+buffer_size: 20000     # replay capacity per agent (transitions)
+batch_size: 64
+target_update: hard    # hard: copy every k_max optimizer steps (the paper) | soft
+k_max: 100
+tau: 0.01              # soft update rate
+grad_clip: 10.0
+repair: true           # the paper's joint-action repair during (masked) training
+invalid_penalty: -1.0   # M for invalid actions: Q(o, a_invalid) -> M + gamma * max valid Q_target(o)
+invalid_q_weight: 1.0  # weight of that term, so unmasked execution avoids them; 0 = the paper loss alone

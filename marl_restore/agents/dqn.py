@@ -1,0 +1,129 @@
+"""Independent DQN agents: per agent a Q-network, a target network, a replay buffer, a DQNLoss.
+
+A thin layer over TorchRL: ``MLP`` + ``QValueActor`` (masked greedy head), ``DQNLoss`` (target
+network, optional double DQN), ``HardUpdate``/``SoftUpdate``, ``TensorDictReplayBuffer``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules import MLP, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
+
+from ..errors import ConfigError
+
+
+@dataclass
+class DQNConfig:
+    """Mirrors ``conf/agent/dqn.yaml``."""
+
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    lr: float = 1e-3
+    gamma: float = 0.9
+    double_dqn: bool = True
+    loss_function: str = "l2"
+    buffer_size: int = 20000
+    batch_size: int = 64
+    target_update: str = "hard"  # hard: copy every k_max optimizer steps (the paper); soft: Polyak tau
+    k_max: int = 100
+    tau: float = 0.01
+    grad_clip: float = 10.0
+    repair: bool = True  # the paper's joint-action repair during training
+    # Masked training never tries invalid actions, so their Q-values are never fitted, yet
+    # decentralized execution acts without a mask. Each sampled state also fits its invalid actions
+    # to what the unmasked env would give them: penalty M, rolled back to the same state,
+    # Q = M + gamma * max_valid Q_target(o).
+    invalid_penalty: float = -1.0
+    invalid_q_weight: float = 1.0  # 0 = the paper's loss only
+
+    def __post_init__(self):
+        if self.target_update not in ("hard", "soft"):
+            raise ConfigError(f"agent.target_update: '{self.target_update}' is not one of ['hard', 'soft']")
+        if self.k_max < 1 or self.batch_size < 1 or self.buffer_size < self.batch_size:
+            raise ConfigError("agent: k_max and batch_size must be >= 1 and buffer_size >= batch_size")
+
+
+class DQNAgent:
+    """One agent: acts on its own observation, learns from its own replay buffer."""
+
+    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: DQNConfig):
+        self.name, self.cfg = name, cfg
+        self.obs_key, self.mask_key = (name, "observation"), (name, "action_mask")
+        self.action_key, self.value_key = (name, "action"), (name, "action_value")
+        self.qnet = MLP(in_features=n_obs, out_features=n_actions, num_cells=list(cfg.hidden),
+                        activation_class=torch.nn.ReLU)
+        self.actor = QValueActor(
+            self.qnet, in_keys=[self.obs_key], spec=action_spec, action_space="categorical",
+            action_key=self.action_key, action_value_key=self.value_key,
+            chosen_action_value_key=(name, "chosen_action_value"),
+            action_mask_key=self.mask_key)  # an unmasked env emits all-True masks: same code path
+        # Decentralized execution: the same network, local observation only, no mask.
+        self.greedy = QValueActor(
+            self.qnet, in_keys=[self.obs_key], spec=action_spec, action_space="categorical",
+            action_key=self.action_key, action_value_key=self.value_key,
+            chosen_action_value_key=(name, "chosen_action_value"))
+        self.loss = DQNLoss(self.actor, delay_value=True, double_dqn=cfg.double_dqn,
+                            loss_function=cfg.loss_function, action_space="categorical")
+        self.loss.set_keys(action=self.action_key, action_value=self.value_key,
+                           value=(name, "chosen_action_value"), reward="reward", done="done",
+                           terminated="terminated")
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.target_updater = (HardUpdate(self.loss, value_network_update_interval=cfg.k_max)
+                               if cfg.target_update == "hard" else SoftUpdate(self.loss, tau=cfg.tau))
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
+        self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
+
+    def extend(self, batch: TensorDictBase) -> None:
+        self.buffer.extend(batch.select(*self.keys).reshape(-1))
+
+    def update(self) -> float:
+        sample = self.buffer.sample()
+        loss = self.loss(sample)["loss"]
+        invalid = ~sample[self.mask_key]
+        if self.cfg.invalid_q_weight > 0 and invalid.any():
+            loss = loss + self.cfg.invalid_q_weight * self._invalid_action_loss(sample, invalid)
+        self.optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.grad_clip)
+        self.optimizer.step()
+        self.target_updater.step()
+        return float(loss.detach())
+
+    def _invalid_action_loss(self, sample: TensorDictBase, invalid: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad(), self.loss.target_value_network_params.to_module(self.loss.value_network):
+            stay = self.loss.value_network(sample.select(self.obs_key, self.mask_key).clone())
+        target = self.cfg.invalid_penalty + self.cfg.gamma * stay[self.name, "chosen_action_value"]
+        q = self.qnet(sample[self.obs_key])
+        return (q - target.expand_as(q))[invalid].pow(2).mean()
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "target_updater": self.target_updater.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.target_updater.load_state_dict(state["target_updater"])
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), path)
+
+    def load(self, path: Path) -> None:
+        self.load_state_dict(torch.load(path, weights_only=False))
+
+
+def make_agents(env, cfg: DQNConfig) -> list[DQNAgent]:
+    agents = []
+    for group in env.group_names:
+        obs_spec = env.observation_spec[group, "observation"]
+        action_spec = env.full_action_spec[group, "action"]
+        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg))
+    return agents

@@ -1,0 +1,75 @@
+"""Joint action selection during centralized training: epsilon-greedy plus the paper's repair.
+
+Algorithm 1 of Vu et al.: one draw decides whether the whole joint action is random or greedy.
+Random: every agent draws uniformly from its valid actions. Greedy: every agent takes its best
+masked Q-value. While the joint action is invalid, a random agent drops its current choice (its
+top Q-value set to -inf, or the drawn action removed) and re-selects. An agent left with no
+choice stays put (a redundant action, valid whenever the current state is), so the loop ends.
+The stored action is the executed one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+
+def epsilon(episode: int, eps_max: float, eps_min: float, decay: float) -> float:
+    """The paper's schedule: eps = eps_min + (eps_max - eps_min) * exp(-lambda * episode)."""
+    return eps_min + (eps_max - eps_min) * math.exp(-decay * episode)
+
+
+class JointEpsilonGreedy(TensorDictModuleBase):
+    """Last module of the collection policy; reads every agent's masked Q-values."""
+
+    def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
+                 is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
+                 eps: float = 1.0):
+        super().__init__()
+        self.groups = list(groups)
+        self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
+        self.out_keys = [(g, "action") for g in self.groups] + ["repair_rounds"]
+        self.stay_action, self.is_valid = stay_action, is_valid
+        self.eps = eps
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def _uniform(self, candidates: torch.Tensor) -> int:
+        idx = candidates.nonzero().flatten()
+        return int(idx[torch.randint(len(idx), (1,), generator=self.generator)])
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if td.batch_dims:
+            raise ValueError("JointEpsilonGreedy acts on one environment (batch_size=())")
+        state = td["breaker_state"]
+        explore = exploration_type() in (ExplorationType.RANDOM, None) and \
+            float(torch.rand((), generator=self.generator)) < self.eps
+        candidates = {g: td[g, "action_mask"].clone() for g in self.groups}
+        q = {g: td[g, "action_value"] for g in self.groups}
+
+        def pick(g: str) -> int:
+            if not candidates[g].any():
+                return self.stay_action(g, state)
+            if explore:
+                return self._uniform(candidates[g])
+            return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
+
+        actions = {g: pick(g) for g in self.groups}
+        rounds = 0
+        while self.is_valid is not None and not self.is_valid(actions, state):
+            rounds += 1
+            g = self.groups[int(torch.randint(len(self.groups), (1,), generator=self.generator))]
+            if candidates[g].any():
+                candidates[g][actions[g]] = False
+            if explore:  # random exploration re-draws the joint action
+                actions = {h: pick(h) for h in self.groups}
+            else:
+                actions[g] = pick(g)
+        for g in self.groups:
+            td.set((g, "action"), torch.tensor(actions[g], dtype=torch.int64))
+        td.set("repair_rounds", torch.tensor([rounds], dtype=torch.int64))
+        return td

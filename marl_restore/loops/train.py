@@ -1,0 +1,185 @@
+"""Centralized training of independent DQN agents with masks and joint-action repair.
+
+One loop, top to bottom: collect one episode with a TorchRL collector, store each agent's
+transitions in its own replay buffer, take gradient steps per agent, decay epsilon (the paper's
+exponential schedule per episode), log in batches; at the end, decentralized execution with
+OpenDSS checks, results.json and MLflow artifacts.
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from tqdm import tqdm
+
+from ..agents import DQNConfig, JointEpsilonGreedy, epsilon, make_agents
+from ..build import make_env
+from ..errors import ConfigError
+from ..figures import sequence_csv, sequence_plot, training_curve
+from ..optimum import solve_optimum
+from ..results import run_dir, write_results
+from ..tracking import Tracker
+from .evaluate import decentralized_rollout
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def stay_action(env):
+    """A redundant action (changes nothing): valid whenever the current state is feasible."""
+    def stay(group: str, state: torch.Tensor) -> int:
+        if env.noop:
+            return env.n_actions[group] - 1
+        first = env.group_breakers[group][0]
+        return 0 if int(state[first]) == 1 else 1
+    return stay
+
+
+def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    for agent in agents:
+        agent.save(directory / f"{agent.name}.pt")
+    torch.save({"episode": episode, "selector_rng": selector.generator.get_state(), "epsilon": selector.eps,
+                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
+                "python_rng": random.getstate()}, directory / "trainer.pt")
+    return directory
+
+
+def train_task(cfg: DictConfig) -> dict:
+    seed_everything(cfg.seed)
+    torch.set_num_threads(cfg.train.torch_threads)
+    tcfg = cfg.train
+    if tcfg.episodes < 1:
+        raise ConfigError(f"train.episodes: expected a positive integer, got {tcfg.episodes}")
+    agent_cfg = DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
+    env = make_env(cfg)
+    grid = env.grid
+    optimum = solve_optimum(grid, cfg.optimum.max_enumeration_states, cfg.optimum.cache)
+    agents = make_agents(env, agent_cfg)
+    repair = env.is_joint_valid if (env.masked and agent_cfg.repair) else None
+    selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,
+                                  eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay))
+    policy = TensorDictSequential(*[a.actor for a in agents], selector)
+    horizon = env.horizon
+    collector = Collector(env, policy, frames_per_batch=horizon, total_frames=tcfg.episodes * horizon,
+                          auto_register_policy_transforms=False)
+    collector.set_seed(cfg.seed)
+
+    out = run_dir()
+    name = cfg.experiment_name
+    tags = {"feeder": grid.spec.name, "coupling": grid.spec.coupling, "agents": len(agents),
+            "masked": env.masked, "single_agent": env.single_agent, "seed": cfg.seed, "experiment": name}
+    results = {
+        "task": "train", "experiment": name, "feeder": grid.spec.name, "coupling": grid.spec.coupling,
+        "seed": cfg.seed, "agents": len(agents), "masked": env.masked, "single_agent": env.single_agent,
+        "method": optimum["method"], "available_kw": grid.available_kw,
+        "optimum_weighted": optimum["optimum_weighted"], "optimum_kw": optimum["optimum_kw"],
+        "optimum_pct_of_generation": optimum["optimum_pct_of_generation"],
+        "optimum_closed_breakers": optimum["closed_breakers"], "status": "running", "episodes": 0,
+    }
+    history: list[dict] = []
+    violations_train, frames, converged_at = 0, 0, None
+    start = time.perf_counter()
+    with Tracker(cfg, experiment=grid.spec.name, run_name=name, tags=tags) as tracker:
+        results["mlflow_run_id"] = tracker.run_id
+        try:
+            bar = tqdm(total=tcfg.episodes, desc=name, unit="ep", file=sys.stderr, disable=not tcfg.progress)
+            tick = time.perf_counter()
+            for episode, batch in enumerate(collector, start=1):
+                for agent in agents:
+                    agent.extend(batch)
+                frames += batch.numel()
+                losses = {}
+                if len(agents[0].buffer) >= tcfg.warmup_frames:
+                    for _ in range(tcfg.updates_per_episode):
+                        for agent in agents:
+                            losses[agent.name] = agent.update()
+                selector.eps = epsilon(episode, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay)
+                nxt = batch["next"]
+                violations = int(nxt["violation"].sum())
+                violations_train += violations
+                row = {"episode": episode, "return": float(nxt["reward"].sum()),
+                       "restored_kw": float(nxt["restored_kw"][-1]),
+                       "restored_weighted": float(nxt["restored_weighted"][-1]),
+                       "violations": violations, "epsilon": selector.eps,
+                       "repair_rounds": float(batch["repair_rounds"].float().mean()),
+                       "frames_per_s": batch.numel() / (time.perf_counter() - tick)}
+                tick = time.perf_counter()
+                row["restored_pct"] = 100.0 * row["restored_weighted"] / grid.available_kw
+                if episode % tcfg.eval_every == 0 or episode == tcfg.episodes:
+                    greedy = decentralized_rollout(env, agents, fresh=False)["restored_weighted"]
+                    row["greedy_weighted"] = greedy
+                    row["greedy_gap"] = 1.0 - greedy / optimum["optimum_weighted"] if optimum["optimum_weighted"] else 0.0
+                    if converged_at is None and row["greedy_gap"] <= tcfg.target_gap:
+                        converged_at = episode
+                history.append(row)
+                tracker.log({**{k: v for k, v in row.items() if k != "episode"},
+                             **{f"loss_{k}": v for k, v in losses.items()}}, step=episode)
+                if episode % tcfg.log_every == 0:
+                    tracker.flush()
+                if tcfg.checkpoint_every and episode % tcfg.checkpoint_every == 0:
+                    save_checkpoint(out / "checkpoints", agents, episode, selector)
+                results["episodes"] = episode
+                bar.update(1)
+                bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_pct']:.1f}%",
+                                eps=f"{selector.eps:.3f}")
+            bar.close()
+            collector.shutdown()
+            train_seconds = time.perf_counter() - start
+
+            evaluation = decentralized_rollout(env, agents, fresh=True)
+            save_checkpoint(out / "checkpoints", agents, results["episodes"], selector)
+            gap = 1.0 - evaluation["restored_weighted"] / optimum["optimum_weighted"] if optimum["optimum_weighted"] else 0.0
+            results.update({
+                "restored_kw": evaluation["restored_kw"],
+                "restored_weighted": evaluation["restored_weighted"],
+                "restored_rated_kw": evaluation["restored_rated_kw"],
+                "restored_pct_of_generation": evaluation["restored_pct_of_generation"],
+                "optimality_gap": gap,
+                "violations_train": violations_train,
+                "violations_eval": evaluation["violations_eval"],
+                "episodes_to_converge": converged_at,
+                "frames": frames,
+                "train_seconds": train_seconds,
+                "solution_seconds": evaluation["solution_seconds"],
+                "closed_breakers": evaluation["closed_breakers"],
+                "sequence": evaluation["sequence"],
+                "status": "complete",
+            })
+        except BaseException as exc:
+            results["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+            results["error"] = f"{type(exc).__name__}: {exc}"
+            results["violations_train"] = violations_train
+            write_results(results, out)
+            tracker.set_tags({"status": results["status"]})
+            tracker.artifact(out / "results.json")
+            raise
+        title = f"{name} (seed {cfg.seed})"
+        OmegaConf.save(cfg, out / "config.yaml", resolve=True)
+        write_results(results, out)
+        artifacts = [out / "config.yaml", out / "results.json",
+                     training_curve(history, optimum["optimum_weighted"], out / "training_curve.png", title),
+                     sequence_csv(results["sequence"], out / "sequence.csv"),
+                     sequence_plot(results["sequence"], grid.available_kw, optimum["optimum_weighted"],
+                                   out / "sequence.png", title)]
+        for path in artifacts:
+            tracker.artifact(path)
+        tracker.artifact(out / "checkpoints", "checkpoints")
+        tracker.log_final(results)
+        tracker.set_tags({"status": "complete"})
+    print(f"{name}: restored {results['restored_rated_kw']:.1f} kW rated "
+          f"({results['restored_pct_of_generation']:.2f}% of {grid.available_kw:.0f} kW), "
+          f"gap {results['optimality_gap']:.4f}, violations train/eval {violations_train}/"
+          f"{results['violations_eval']}, {results['train_seconds']:.1f} s")
+    return results

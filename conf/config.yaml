@@ -40,3 +40,8 @@ optimum:
 hydra:
   job:
     chdir: false
+  run:   # microseconds + names: parallel launches from one folder never share a run directory
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${task}_${experiment_name}_seed${seed}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+    subdir: ${hydra.job.num}_${experiment_name}_seed${seed}

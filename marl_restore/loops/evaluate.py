@@ -4,7 +4,7 @@ From the post-outage state each agent acts greedily on its local observation (it
 status), with no mask. The joint action is applied and solved fresh in OpenDSS (no cache); a
 violating joint action is counted and rolled back, as a protection relay would refuse it. The
 sequence stops at the horizon or when the joint action changes nothing (the policy is then at a
-fixed point).
+fixed point) or after a rolled-back joint action (it would be repeated forever).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> di
         result = check(nxt)  # the OpenDSS check of this step
         if result.feasible:
             state, current = nxt, result
-        else:
+        else:  # rolled back; a deterministic policy would repeat it on every later step
             violations += 1
         sequence.append({
             "step": step,
@@ -57,6 +57,8 @@ def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> di
             "restored_weighted": current.restored_weighted,
             "restored_rated_kw": current.restored_rated_kw,
         })
+        if not result.feasible:
+            break
     seconds = time.perf_counter() - start
     return {
         "state": list(state),

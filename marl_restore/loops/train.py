@@ -9,6 +9,7 @@ OpenDSS checks, results.json and MLflow artifacts.
 from __future__ import annotations
 
 import random
+import signal
 import sys
 import time
 from pathlib import Path
@@ -56,12 +57,36 @@ def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
     return directory
 
 
+class StopRequest:
+    """Ctrl-C, or SIGTERM from SLURM / docker stop: finish the episode, then end marked
+    interrupted with the checkpoints kept. A second signal stops at once."""
+
+    def __init__(self):
+        self.requested = False
+        try:
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._handler)
+        except ValueError:  # not the main thread
+            pass
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt(f"signal {signum}")
+        self.requested = True
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt("SIGTERM")
+
+
 def train_task(cfg: DictConfig) -> dict:
+    stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)
     tcfg = cfg.train
-    if tcfg.episodes < 1:
-        raise ConfigError(f"train.episodes: expected a positive integer, got {tcfg.episodes}")
+    for key in ("episodes", "eval_every", "log_every", "updates_per_episode"):
+        if not isinstance(tcfg[key], int) or tcfg[key] < (0 if key == "updates_per_episode" else 1):
+            raise ConfigError(f"train.{key}: expected a positive integer, got {tcfg[key]!r}")
     agent_cfg = DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
     env = make_env(cfg)
     grid = env.grid
@@ -94,7 +119,7 @@ def train_task(cfg: DictConfig) -> dict:
     with Tracker(cfg, experiment=grid.spec.name, run_name=name, tags=tags) as tracker:
         results["mlflow_run_id"] = tracker.run_id
         try:
-            bar = tqdm(total=tcfg.episodes, desc=name, unit="ep", file=sys.stderr, disable=not tcfg.progress)
+            bar = tqdm(total=tcfg.episodes, desc=name, unit="ep", file=sys.stderr, disable=not tcfg.progress, mininterval=1.0)
             tick = time.perf_counter()
             for episode, batch in enumerate(collector, start=1):
                 for agent in agents:
@@ -131,6 +156,7 @@ def train_task(cfg: DictConfig) -> dict:
                 if tcfg.checkpoint_every and episode % tcfg.checkpoint_every == 0:
                     save_checkpoint(out / "checkpoints", agents, episode, selector)
                 results["episodes"] = episode
+                stop.check()
                 bar.update(1)
                 bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_pct']:.1f}%",
                                 eps=f"{selector.eps:.3f}")

@@ -1,0 +1,169 @@
+"""Agents, training and tracking: real TorchRL modules, real OpenDSS, a real sqlite MLflow store."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mlflow.tracking import MlflowClient
+from tensordict import TensorDict
+
+from marl_restore.agents import DQNConfig, JointEpsilonGreedy, epsilon, make_agents
+from marl_restore.env import RestorationEnv
+from marl_restore.loops.train import stay_action
+
+
+@pytest.fixture(scope="module")
+def env():
+    return RestorationEnv("ieee13", horizon=10)
+
+
+@pytest.fixture(scope="module")
+def feasible_states(env):
+    import itertools
+
+    return [s for s in itertools.product((0, 1), repeat=9) if env.grid.evaluate(s).feasible]
+
+
+def test_epsilon_schedule_matches_the_paper():
+    for episode in (0, 1, 10, 100, 1000):
+        expected = 0.01 + (1.0 - 0.01) * math.exp(-0.02 * episode)
+        assert epsilon(episode, 1.0, 0.01, 0.02) == pytest.approx(expected)
+    assert epsilon(0, 1.0, 0.05, 0.1) == 1.0
+    assert epsilon(10_000, 1.0, 0.05, 0.1) == pytest.approx(0.05)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
+    state = data.draw(st.sampled_from(feasible_states))
+    explore = data.draw(st.booleans())
+    masks = env.action_masks(state)
+    td = TensorDict({"breaker_state": torch.tensor(state, dtype=torch.int8)}, batch_size=())
+    for g in env.group_names:
+        q = data.draw(st.lists(st.floats(-10, 10), min_size=env.n_actions[g], max_size=env.n_actions[g]))
+        td.set((g, "action_value"), torch.tensor(q))
+        td.set((g, "action_mask"), masks[g])
+    selector = JointEpsilonGreedy(env.group_names, stay_action(env), env.is_joint_valid,
+                                  seed=data.draw(st.integers(0, 2**31)), eps=1.0 if explore else 0.0)
+    out = selector(td)
+    actions = {g: int(out[g, "action"]) for g in env.group_names}
+    assert env.is_joint_valid(actions, state)
+    for g, a in actions.items():
+        assert masks[g][a], (g, a)  # the stored action is valid under its stored mask
+    if not explore and int(out["repair_rounds"]) == 0:
+        for g in env.group_names:  # nothing to repair: plain masked argmax
+            assert actions[g] == int(torch.where(masks[g], td[g, "action_value"], -torch.inf).argmax())
+
+
+def test_unmasked_selection_does_not_repair(env):
+    unmasked = RestorationEnv("ieee13", masked=False)
+    td = unmasked.reset()
+    for g in unmasked.group_names:
+        td.set((g, "action_value"), torch.arange(unmasked.n_actions[g], dtype=torch.float32))
+    selector = JointEpsilonGreedy(unmasked.group_names, stay_action(unmasked), None, eps=0.0)
+    out = selector(td)
+    assert int(out["repair_rounds"]) == 0
+    assert all(int(out[g, "action"]) == unmasked.n_actions[g] - 1 for g in unmasked.group_names)
+
+
+def run_cli(tmp_path: Path, *args: str, background: bool = False):
+    cmd = [sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path}/run",
+           f"tracking.uri=sqlite:///{tmp_path}/mlflow.db", "train.progress=false", *args]
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
+    if background:
+        return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("train")
+    proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=30", "seed=3")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp_path
+
+
+def test_training_run_is_tracked_in_mlflow(short_run):
+    results = json.loads((short_run / "run" / "results.json").read_text())
+    for key in ("task", "feeder", "available_kw", "optimum_weighted", "optimum_kw", "optimum_pct_of_generation",
+                "experiment", "seed", "agents", "masked", "single_agent", "restored_kw", "restored_weighted",
+                "restored_pct_of_generation", "optimality_gap", "violations_train", "violations_eval", "episodes",
+                "train_seconds", "solution_seconds", "sequence", "mlflow_run_id"):
+        assert key in results, key
+    assert results["status"] == "complete" and results["episodes"] == 30
+    assert results["experiment"] == "ieee13_masked" and results["agents"] == 2 and results["masked"] is True
+    assert results["violations_train"] == 0  # masks + repair
+    assert results["optimality_gap"] == pytest.approx(1 - results["restored_weighted"] / results["optimum_weighted"])
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{short_run}/mlflow.db")
+    run = client.get_run(results["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.info.run_name == "ieee13_masked"
+    assert client.get_experiment(run.info.experiment_id).name == "ieee13"
+    assert run.data.params["agent.lr"] == "0.001" and run.data.params["env.masked"] == "True"
+    assert run.data.params["train.episodes"] == "30"
+    assert {"feeder": "ieee13", "agents": "2", "masked": "True", "single_agent": "False", "seed": "3"}.items() \
+        <= run.data.tags.items()
+    history = client.get_metric_history(run.info.run_id, "return")
+    assert [m.step for m in history] == list(range(1, 31))
+    for metric in ("restored_kw", "restored_pct", "violations", "epsilon", "loss_mg1", "loss_mg2", "frames_per_s",
+                   "optimality_gap", "solution_seconds"):
+        assert metric in run.data.metrics, metric
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "results.json", "training_curve.png", "sequence.csv", "sequence.png",
+            "checkpoints"} <= artifacts
+    assert {"checkpoints/mg1.pt", "checkpoints/mg2.pt", "checkpoints/trainer.pt"} <= \
+        {a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")}
+
+
+def test_checkpoint_reloads_to_the_same_greedy_actions(short_run):
+    from marl_restore.loops.evaluate import decentralized_rollout
+
+    results = json.loads((short_run / "run" / "results.json").read_text())
+    env = RestorationEnv("ieee13")
+    torch.manual_seed(123)
+    reloaded, fresh = make_agents(env, DQNConfig()), make_agents(env, DQNConfig())
+    for agent in reloaded:
+        agent.load(short_run / "run" / "checkpoints" / f"{agent.name}.pt")
+    replay = decentralized_rollout(env, reloaded)
+    assert [r["actions"] for r in replay["sequence"]] == [r["actions"] for r in results["sequence"]]
+    assert replay["restored_weighted"] == results["restored_weighted"]
+    differs = False
+    for bits in range(2 ** 9):
+        obs = torch.tensor([(bits >> i) & 1 for i in range(9)], dtype=torch.float32)
+        for a, b in zip(reloaded, fresh):
+            local = TensorDict({a.obs_key: obs[env.group_breakers[a.name]]}, batch_size=())
+            differs |= int(a.greedy(local.clone())[a.action_key]) != int(b.greedy(local.clone())[b.action_key])
+    assert differs  # the check can fail: an untrained network acts differently
+
+
+def test_interrupted_run_is_marked_and_keeps_its_checkpoint(tmp_path):
+    proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=100000", "train.checkpoint_every=5",
+                   background=True)
+    trainer = tmp_path / "run" / "checkpoints" / "trainer.pt"
+    deadline = time.time() + 240
+    while not trainer.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert trainer.exists(), proc.stderr.read() if proc.poll() is not None else "no checkpoint in time"
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=120)
+    assert proc.returncode != 0
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["status"] == "interrupted" and 0 < results["episodes"] < 100000
+    assert "optimality_gap" not in results  # no partial result passed off as complete
+    run = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(results["mlflow_run_id"])
+    assert run.info.status == "KILLED"
+    assert torch.load(trainer, weights_only=False)["episode"] >= 5
+
+
+def test_bad_training_config_is_one_line(tmp_path):
+    proc = run_cli(tmp_path, "train.episodes=0")
+    assert proc.returncode == 2 and "train.episodes" in proc.stderr and "Traceback" not in proc.stderr

@@ -8,7 +8,7 @@ defaults:
   - env: default
   - agent: dqn
 
-task: train          # train | optimum | fetch_feeders
+task: train          # train | optimum | report | fetch_feeders
 seed: 0
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
@@ -19,7 +19,8 @@ train:
   eps_decay: 0.03
   warmup_frames: 64    # transitions in each buffer before the first gradient step
   updates_per_episode: 10   # gradient steps per agent after each collected episode
-  eval_every: 10       # greedy decentralized check of the policy (cached power flows), episodes
+  eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
+  keep_best: true      # execute the best-checked policy (most restored, no violation), not the last
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50
   log_every: 25        # episodes per batched MLflow write
@@ -28,6 +29,9 @@ train:
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory
+
+report:
+  feeders: [ieee13]    # MLflow experiments (one per feeder) summarised by task=report
 
 feeders:
   root: null         # folder holding 13Bus/ 123Bus/ 8500-Node/; null = $MARL_RESTORE_FEEDERS or the user cache

@@ -21,7 +21,12 @@
 # rating. Transformers are held to their emergency rating (150 % of nameplate in the stock
 # data): XFM1 (633-634, 500 kVA) carries phase A of load 634 at about 116 % of its per-phase
 # nameplate, and a restoration switching plan runs at emergency ratings for its duration.
+# Load model: every restored load draws its rated kW/kvar (constant power). This is the paper's
+# power balance (rated restored load plus losses within DER capacity); the stock ZIP models
+# would let voltage-dependent loads (646, 652 constant Z; 611, 692 constant I) under-draw when
+# voltage sags, which a restoration plan cannot count on (cold-load pickup runs above rated).
 name: ieee13
+load_model: constant_power
 description: IEEE 13-node feeder, two networked microgrids, 9 breakers, 2600 kW PV
 master: 13Bus/IEEE13Nodeckt.dss
 outage: [Line.650632]

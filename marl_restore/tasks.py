@@ -30,7 +30,13 @@ def _train(cfg: DictConfig) -> dict:
     return train_task(cfg)
 
 
-TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train}
+def _report(cfg: DictConfig) -> dict:
+    from .loops.report import report_task
+
+    return report_task(cfg)
+
+
+TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report}
 
 
 def run_task(cfg: DictConfig) -> dict:

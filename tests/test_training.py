@@ -46,6 +46,7 @@ def test_epsilon_schedule_matches_the_paper():
 def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
     state = data.draw(st.sampled_from(feasible_states))
     explore = data.draw(st.booleans())
+    mode = data.draw(st.sampled_from(["per_agent", "joint"]))
     masks = env.action_masks(state)
     td = TensorDict({"breaker_state": torch.tensor(state, dtype=torch.int8)}, batch_size=())
     for g in env.group_names:
@@ -53,7 +54,8 @@ def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
         td.set((g, "action_value"), torch.tensor(q))
         td.set((g, "action_mask"), masks[g])
     selector = JointEpsilonGreedy(env.group_names, stay_action(env), env.is_joint_valid,
-                                  seed=data.draw(st.integers(0, 2**31)), eps=1.0 if explore else 0.0)
+                                  seed=data.draw(st.integers(0, 2**31)), eps=1.0 if explore else 0.0,
+                                  exploration=mode)
     out = selector(td)
     actions = {g: int(out[g, "action"]) for g in env.group_names}
     assert env.is_joint_valid(actions, state)
@@ -119,12 +121,22 @@ def test_training_run_is_tracked_in_mlflow(short_run):
         assert metric in run.data.metrics, metric
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"config.yaml", "results.json", "training_curve.png", "sequence.csv", "sequence.png",
-            "checkpoints"} <= artifacts
+            "checkpoints", "policy"} <= artifacts
     assert {"checkpoints/mg1.pt", "checkpoints/mg2.pt", "checkpoints/trainer.pt"} <= \
         {a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")}
 
 
-def test_checkpoint_reloads_to_the_same_greedy_actions(short_run):
+def test_checkpoint_restores_the_training_state(short_run):
+    env = RestorationEnv("ieee13")
+    agents = make_agents(env, DQNConfig())
+    for agent in agents:
+        agent.load(short_run / "run" / "checkpoints" / f"{agent.name}.pt")
+        assert agent.optimizer.state_dict()["state"]  # Adam moments came back too
+    trainer = torch.load(short_run / "run" / "checkpoints" / "trainer.pt", weights_only=False)
+    assert trainer["episode"] == 30 and {"selector_rng", "torch_rng", "numpy_rng", "python_rng"} <= set(trainer)
+
+
+def test_policy_reloads_to_the_same_greedy_actions(short_run):
     from marl_restore.loops.evaluate import decentralized_rollout
 
     results = json.loads((short_run / "run" / "results.json").read_text())
@@ -132,7 +144,7 @@ def test_checkpoint_reloads_to_the_same_greedy_actions(short_run):
     torch.manual_seed(123)
     reloaded, fresh = make_agents(env, DQNConfig()), make_agents(env, DQNConfig())
     for agent in reloaded:
-        agent.load(short_run / "run" / "checkpoints" / f"{agent.name}.pt")
+        agent.load_policy(short_run / "run" / "policy" / f"{agent.name}.pt")
     replay = decentralized_rollout(env, reloaded)
     assert [r["actions"] for r in replay["sequence"]] == [r["actions"] for r in results["sequence"]]
     assert replay["restored_weighted"] == results["restored_weighted"]

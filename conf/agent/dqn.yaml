@@ -11,5 +11,4 @@ k_max: 100
 tau: 0.01              # soft update rate
 grad_clip: 10.0
 repair: true           # the paper's joint-action repair during (masked) training
-invalid_penalty: -1.0   # M for invalid actions: Q(o, a_invalid) -> M + gamma * max valid Q_target(o)
-invalid_q_weight: 1.0  # weight of that term, so unmasked execution avoids them; 0 = the paper loss alone
+exploration: per_agent # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all

@@ -35,12 +35,7 @@ class DQNConfig:
     tau: float = 0.01
     grad_clip: float = 10.0
     repair: bool = True  # the paper's joint-action repair during training
-    # Masked training never tries invalid actions, so their Q-values are never fitted, yet
-    # decentralized execution acts without a mask. Each sampled state also fits its invalid actions
-    # to what the unmasked env would give them: penalty M, rolled back to the same state,
-    # Q = M + gamma * max_valid Q_target(o).
-    invalid_penalty: float = -1.0
-    invalid_q_weight: float = 1.0  # 0 = the paper's loss only
+    exploration: str = "per_agent"  # per_agent: each agent draws its own eps_i | joint: one draw
 
     def __post_init__(self):
         if self.target_update not in ("hard", "soft"):
@@ -86,22 +81,12 @@ class DQNAgent:
     def update(self) -> float:
         sample = self.buffer.sample()
         loss = self.loss(sample)["loss"]
-        invalid = ~sample[self.mask_key]
-        if self.cfg.invalid_q_weight > 0 and invalid.any():
-            loss = loss + self.cfg.invalid_q_weight * self._invalid_action_loss(sample, invalid)
         self.optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.grad_clip)
         self.optimizer.step()
         self.target_updater.step()
         return float(loss.detach())
-
-    def _invalid_action_loss(self, sample: TensorDictBase, invalid: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad(), self.loss.target_value_network_params.to_module(self.loss.value_network):
-            stay = self.loss.value_network(sample.select(self.obs_key, self.mask_key).clone())
-        target = self.cfg.invalid_penalty + self.cfg.gamma * stay[self.name, "chosen_action_value"]
-        q = self.qnet(sample[self.obs_key])
-        return (q - target.expand_as(q))[invalid].pow(2).mean()
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -118,6 +103,13 @@ class DQNAgent:
 
     def load(self, path: Path) -> None:
         self.load_state_dict(torch.load(path, weights_only=False))
+
+    def save_policy(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(self.qnet.state_dict(), path)
+
+    def load_policy(self, path: Path) -> None:
+        self.qnet.load_state_dict(torch.load(path, weights_only=True))
 
 
 def make_agents(env, cfg: DQNConfig) -> list[DQNAgent]:

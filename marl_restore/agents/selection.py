@@ -1,10 +1,12 @@
 """Joint action selection during centralized training: epsilon-greedy plus the paper's repair.
 
-Algorithm 1 of Vu et al.: one draw decides whether the whole joint action is random or greedy.
-Random: every agent draws uniformly from its valid actions. Greedy: every agent takes its best
-masked Q-value. While the joint action is invalid, a random agent drops its current choice (its
-top Q-value set to -inf, or the drawn action removed) and re-selects. An agent left with no
-choice stays put (a redundant action, valid whenever the current state is), so the loop ends.
+Algorithm 1 of Vu et al.: a draw decides whether an action is random (uniform over the agent's
+valid actions) or greedy (its best masked Q-value). ``per_agent`` (default): each agent i draws
+its own eps_i, as independent learners do; ``joint``: one draw for the whole joint action. While
+the joint action is invalid, a random agent drops its current choice (its top Q-value set to
+-inf, or the drawn action removed) and re-selects; in ``joint`` mode a random joint action is
+re-drawn whole. An agent left with no choice stays put (a redundant action, valid whenever the
+current state is), so the loop ends.
 The stored action is the executed one.
 """
 
@@ -29,8 +31,11 @@ class JointEpsilonGreedy(TensorDictModuleBase):
 
     def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
-                 eps: float = 1.0):
+                 eps: float = 1.0, exploration: str = "per_agent"):
         super().__init__()
+        if exploration not in ("per_agent", "joint"):
+            raise ValueError(f"agent.exploration: '{exploration}' is not one of ['per_agent', 'joint']")
+        self.exploration = exploration
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
         self.out_keys = [(g, "action") for g in self.groups] + ["repair_rounds"]
@@ -46,15 +51,16 @@ class JointEpsilonGreedy(TensorDictModuleBase):
         if td.batch_dims:
             raise ValueError("JointEpsilonGreedy acts on one environment (batch_size=())")
         state = td["breaker_state"]
-        explore = exploration_type() in (ExplorationType.RANDOM, None) and \
-            float(torch.rand((), generator=self.generator)) < self.eps
+        random_ok = exploration_type() in (ExplorationType.RANDOM, None)
+        draws = torch.rand(1 if self.exploration == "joint" else len(self.groups), generator=self.generator)
+        explore = {g: random_ok and float(draws[i % len(draws)]) < self.eps for i, g in enumerate(self.groups)}
         candidates = {g: td[g, "action_mask"].clone() for g in self.groups}
         q = {g: td[g, "action_value"] for g in self.groups}
 
         def pick(g: str) -> int:
             if not candidates[g].any():
                 return self.stay_action(g, state)
-            if explore:
+            if explore[g]:
                 return self._uniform(candidates[g])
             return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
 
@@ -65,7 +71,7 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             g = self.groups[int(torch.randint(len(self.groups), (1,), generator=self.generator))]
             if candidates[g].any():
                 candidates[g][actions[g]] = False
-            if explore:  # random exploration re-draws the joint action
+            if self.exploration == "joint" and explore[g]:  # a random joint action is re-drawn
                 actions = {h: pick(h) for h in self.groups}
             else:
                 actions[g] = pick(g)

@@ -8,6 +8,7 @@ OpenDSS checks, results.json and MLflow artifacts.
 
 from __future__ import annotations
 
+import copy
 import random
 import signal
 import sys
@@ -94,7 +95,8 @@ def train_task(cfg: DictConfig) -> dict:
     agents = make_agents(env, agent_cfg)
     repair = env.is_joint_valid if (env.masked and agent_cfg.repair) else None
     selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,
-                                  eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay))
+                                  eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
+                                  exploration=agent_cfg.exploration)
     policy = TensorDictSequential(*[a.actor for a in agents], selector)
     horizon = env.horizon
     collector = Collector(env, policy, frames_per_batch=horizon, total_frames=tcfg.episodes * horizon,
@@ -114,7 +116,7 @@ def train_task(cfg: DictConfig) -> dict:
         "optimum_closed_breakers": optimum["closed_breakers"], "status": "running", "episodes": 0,
     }
     history: list[dict] = []
-    violations_train, frames, converged_at = 0, 0, None
+    violations_train, frames, converged_at, best = 0, 0, None, None
     start = time.perf_counter()
     with Tracker(cfg, experiment=grid.spec.name, run_name=name, tags=tags) as tracker:
         results["mlflow_run_id"] = tracker.run_id
@@ -143,11 +145,16 @@ def train_task(cfg: DictConfig) -> dict:
                 tick = time.perf_counter()
                 row["restored_pct"] = 100.0 * row["restored_weighted"] / grid.available_kw
                 if episode % tcfg.eval_every == 0 or episode == tcfg.episodes:
-                    greedy = decentralized_rollout(env, agents, fresh=False)["restored_weighted"]
+                    check = decentralized_rollout(env, agents, fresh=False)
+                    greedy = check["restored_weighted"]
                     row["greedy_weighted"] = greedy
+                    row["greedy_violations"] = check["violations_eval"]
                     row["greedy_gap"] = 1.0 - greedy / optimum["optimum_weighted"] if optimum["optimum_weighted"] else 0.0
-                    if converged_at is None and row["greedy_gap"] <= tcfg.target_gap:
+                    if converged_at is None and row["greedy_gap"] <= tcfg.target_gap and not check["violations_eval"]:
                         converged_at = episode
+                    score = (-check["violations_eval"], greedy)
+                    if tcfg.keep_best and (best is None or score >= best[0]):  # ties: the later policy
+                        best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in agents])
                 history.append(row)
                 tracker.log({**{k: v for k, v in row.items() if k != "episode"},
                              **{f"loss_{k}": v for k, v in losses.items()}}, step=episode)
@@ -164,8 +171,16 @@ def train_task(cfg: DictConfig) -> dict:
             collector.shutdown()
             train_seconds = time.perf_counter() - start
 
+            save_checkpoint(out / "checkpoints", agents, results["episodes"], selector)  # resumable state
+            final = decentralized_rollout(env, agents, fresh=False)
+            selected_episode = results["episodes"]
+            if best is not None and best[0] > (-final["violations_eval"], final["restored_weighted"]):
+                selected_episode = best[1]
+                for agent, weights in zip(agents, best[2]):
+                    agent.qnet.load_state_dict(weights)
+            for agent in agents:  # the executed policy: Q-network weights only
+                agent.save_policy(out / "policy" / f"{agent.name}.pt")
             evaluation = decentralized_rollout(env, agents, fresh=True)
-            save_checkpoint(out / "checkpoints", agents, results["episodes"], selector)
             gap = 1.0 - evaluation["restored_weighted"] / optimum["optimum_weighted"] if optimum["optimum_weighted"] else 0.0
             results.update({
                 "restored_kw": evaluation["restored_kw"],
@@ -176,6 +191,8 @@ def train_task(cfg: DictConfig) -> dict:
                 "violations_train": violations_train,
                 "violations_eval": evaluation["violations_eval"],
                 "episodes_to_converge": converged_at,
+                "selected_episode": selected_episode,
+                "final_policy_weighted": final["restored_weighted"],
                 "frames": frames,
                 "train_seconds": train_seconds,
                 "solution_seconds": evaluation["solution_seconds"],
@@ -202,6 +219,7 @@ def train_task(cfg: DictConfig) -> dict:
         for path in artifacts:
             tracker.artifact(path)
         tracker.artifact(out / "checkpoints", "checkpoints")
+        tracker.artifact(out / "policy", "policy")
         tracker.log_final(results)
         tracker.set_tags({"status": "complete"})
     print(f"{name}: restored {results['restored_rated_kw']:.1f} kW rated "

@@ -1,0 +1,59 @@
+"""Summary table rebuilt from the MLflow store: medians over seeds per experiment (Table I style).
+
+    python -m marl_restore task=report report.feeders=[ieee13]
+"""
+
+from __future__ import annotations
+
+import statistics
+
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
+
+from ..tracking import tracking_uri
+
+COLUMNS = ("restored_pct_of_generation", "optimality_gap", "episodes_to_converge", "violations_train",
+           "violations_eval", "train_seconds", "solution_seconds")
+
+
+def summarize(client: MlflowClient, feeder: str) -> list[dict]:
+    experiment = client.get_experiment_by_name(feeder)
+    if experiment is None:
+        return []
+    runs = client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=5000)
+    by_name: dict[str, list] = {}
+    for run in runs:
+        by_name.setdefault(run.info.run_name, []).append(run)
+    rows = []
+    for name, group in sorted(by_name.items()):
+        row = {"feeder": feeder, "experiment": name, "runs": len(group),
+               "seeds": sorted({r.data.tags.get("seed") for r in group})}
+        for col in COLUMNS:
+            values = [r.data.metrics[col] for r in group if col in r.data.metrics]
+            row[col] = statistics.median(values) if values else None
+            row[f"{col}_max"] = max(values) if values else None
+        # A run that never reached the target gap has no episodes_to_converge.
+        row["converged_runs"] = sum("episodes_to_converge" in r.data.metrics for r in group)
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    head = "| experiment | runs | restored % | gap | episodes to converge | violations train/eval | train s | solution s |"
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        def f(key, fmt):
+            return "n/a" if r[key] is None else format(r[key], fmt)
+        lines.append(f"| {r['experiment']} | {r['runs']} | {f('restored_pct_of_generation', '.2f')} | "
+                     f"{f('optimality_gap', '.4f')} | {f('episodes_to_converge', '.0f')} "
+                     f"({r['converged_runs']}/{r['runs']}) | {f('violations_train', '.0f')}/"
+                     f"{f('violations_eval', '.0f')} | {f('train_seconds', '.1f')} | {f('solution_seconds', '.4f')} |")
+    return "\n".join(lines)
+
+
+def report_task(cfg: DictConfig) -> dict:
+    client = MlflowClient(tracking_uri=tracking_uri(cfg))
+    rows = [row for feeder in cfg.report.feeders for row in summarize(client, feeder)]
+    print("medians over seeds (finished runs only):")
+    print(format_table(rows))
+    return {"task": "report", "tracking_uri": tracking_uri(cfg), "rows": rows, "status": "complete"}

@@ -7,6 +7,8 @@ per-episode metrics are buffered and sent with ``MlflowClient.log_batch``.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import math
 import os
 import time
@@ -39,20 +41,37 @@ def flatten(cfg: DictConfig) -> dict[str, str]:
     return out
 
 
+@contextlib.contextmanager
+def store_lock(uri: str):
+    """Serialise first use of a sqlite store: parallel jobs creating its tables at once collide."""
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    db = Path(uri.removeprefix("sqlite:///"))
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(f"{db}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 class Tracker:
     """A run in the MLflow store. Use as a context manager: failed runs end FAILED, interrupts KILLED."""
 
     def __init__(self, cfg: DictConfig, experiment: str, run_name: str, tags: dict[str, str]):
         self.uri = tracking_uri(cfg)
-        self.client = MlflowClient(tracking_uri=self.uri)
-        exp = self.client.get_experiment_by_name(experiment)
-        if exp is None:
-            artifacts = None
-            if self.uri.startswith("sqlite:///"):
-                artifacts = (Path(self.uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
-            experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts)
-        else:
-            experiment_id = exp.experiment_id
+        with store_lock(self.uri):
+            self.client = MlflowClient(tracking_uri=self.uri)
+            exp = self.client.get_experiment_by_name(experiment)
+            if exp is None:
+                artifacts = None
+                if self.uri.startswith("sqlite:///"):
+                    artifacts = (Path(self.uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
+                experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts)
+            else:
+                experiment_id = exp.experiment_id
         self.run = self.client.create_run(experiment_id, run_name=run_name,
                                           tags={k: str(v) for k, v in tags.items()})
         self.run_id = self.run.info.run_id

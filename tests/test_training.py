@@ -179,3 +179,16 @@ def test_interrupted_run_is_marked_and_keeps_its_checkpoint(tmp_path):
 def test_bad_training_config_is_one_line(tmp_path):
     proc = run_cli(tmp_path, "train.episodes=0")
     assert proc.returncode == 2 and "train.episodes" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
+    code = ("import sys; from omegaconf import OmegaConf; from marl_restore.tracking import Tracker\n"
+            f"cfg = OmegaConf.create({{'tracking': {{'uri': 'sqlite:///{tmp_path}/mlflow.db'}}}})\n"
+            "with Tracker(cfg, 'ieee13', 'job' + sys.argv[1], {}) as t:\n    t.log({'x': 1.0}, 1)\n")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(i)], stderr=subprocess.PIPE, text=True)
+             for i in range(3)]
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    assert all(p.returncode == 0 for p in procs), errors
+    runs = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").search_runs(
+        [MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_experiment_by_name("ieee13").experiment_id])
+    assert sorted(r.info.run_name for r in runs) == ["job0", "job1", "job2"]

@@ -449,7 +449,7 @@ class RestorationGrid:
         q_target = np.zeros(len(self.der_names))
         for k, ders in members.items():
             in_island = load_on & (load_island == k)
-            share = self.der_kw_cap[ders] / self.der_kw_cap[ders].sum()
+            share = self._shares(ders)
             p_target[ders] = share * self.load_rated_kw[in_island].sum()
             q_target[ders] = share * self.load_rated_kvar[in_island].sum()
 
@@ -472,7 +472,7 @@ class RestorationGrid:
                 break
             done = True
             for k, ders in members.items():
-                share = self.der_kw_cap[ders] / self.der_kw_cap[ders].sum()
+                share = self._shares(ders)
                 p_want, q_want = share * p_out[ders].sum(), share * q_out[ders].sum()
                 tol = 1e-6 * self.der_kw_cap[ders].sum()
                 if np.max(np.abs(p_out[ders] - p_want)) > tol or np.max(np.abs(q_out[ders] - q_want)) > tol:
@@ -481,6 +481,11 @@ class RestorationGrid:
             if done:
                 break
         return self._read(state, converged, load_on, energized_sections, p_out, q_out)
+
+    def _shares(self, ders: list[int]) -> np.ndarray:
+        """Each unit's share of its island's output: its kW rating over the island's (equal if all 0)."""
+        caps = self.der_kw_cap[ders]
+        return caps / caps.sum() if caps.sum() > 0 else np.full(len(ders), 1.0 / len(ders))
 
     def _der_outputs(self, reference: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
         dss = self.dss

@@ -36,7 +36,14 @@ def _report(cfg: DictConfig) -> dict:
     return report_task(cfg)
 
 
-TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report}
+def _feeder_map(cfg: DictConfig) -> dict:
+    from .maps import feeder_map_task
+
+    return feeder_map_task(cfg)
+
+
+TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report,
+         "feeder_map": _feeder_map}
 
 
 def run_task(cfg: DictConfig) -> dict:

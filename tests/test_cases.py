@@ -1,0 +1,128 @@
+"""IEEE123 and IEEE8500 networked-microgrid cases: specs, partition tool, both coupling modes, maps."""
+
+import dataclasses
+
+import pytest
+import yaml
+
+from marl_restore.grid import RestorationGrid, SpecError, load_spec, parse_spec
+from marl_restore.grid.partition import build, render
+from marl_restore.grid.spec import spec_path
+from marl_restore.maps import draw_feeder_map
+
+PAPER = {  # Vu et al., Sec. III-B/C: microgrids, breakers per microgrid, DER kW, controllable kW
+    "ieee123": {"breakers": [10, 5, 3, 3, 5], "der_kw": 2400.0, "controllable_kw": 3025.0},
+    "ieee8500": {"n_microgrids": 10, "n_breakers": 77, "der_kw": 2400.0, "controllable_kw": 4090.0},
+}
+
+
+@pytest.fixture(scope="module", params=["ieee123", "ieee8500"])
+def name(request):
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def grids(name):
+    return {c: RestorationGrid(name, coupling=c) for c in ("networked", "isolated")}
+
+
+def test_spec_sizes_match_the_paper(name, grids):
+    spec, grid, paper = load_spec(name), grids["networked"], PAPER[name]
+    sizes = [len(mg.breakers) for mg in spec.microgrids]
+    if "breakers" in paper:
+        assert sizes == paper["breakers"]
+    else:
+        assert len(sizes) == paper["n_microgrids"] and sum(sizes) == paper["n_breakers"]
+    assert sum(d.kw for d in spec.ders) == grid.available_kw == paper["der_kw"]
+    assert all(d.mode == "grid_forming" and d.phases == 3 for d in spec.ders)
+    assert [len(mg.ders) for mg in spec.microgrids] == [1] * len(spec.microgrids)
+    assert grid.controllable_kw == pytest.approx(paper["controllable_kw"], rel=0.05)
+    # every breaker switches load, and no load sits behind two breakers
+    assert all(grid.breaker_loads) and len(set(grid.load_names)) == len(grid.load_names)
+
+
+def test_committed_spec_is_what_the_partition_tool_writes(name):
+    assert spec_path(name).read_text() == render(build(name))
+
+
+def test_partition_keeps_ties_on_cores_and_ders_sized_to_load(name):
+    case = build(name)
+    for mg in case.microgrids:
+        assert mg.der_bus in mg.core and mg.breakers
+        for tie in mg.ties:  # a tie's ends on this side are in the core
+            u, v = case.topo.edge_of(tie)
+            assert {u, v} & mg.buses <= mg.core
+    share = [mg.der_kw / mg.controllable_kw for mg in case.microgrids]
+    assert max(share) - min(share) < 0.05  # DER kW in proportion to controllable load
+
+
+def test_coupling_modes_fix_the_islands(name, grids):
+    for coupling, grid in grids.items():
+        islands = [isl for isl in grid.islands(grid.post_outage_state) if set(grid.der_section) & isl]
+        with_ders = [set(grid.der_section) & isl for isl in islands]
+        if coupling == "networked":  # every tie closed: one island, one shared budget
+            assert len(islands) == 1
+        else:  # every microgrid alone on its own DER
+            assert len(islands) == len(grid.der_names) and all(len(d) == 1 for d in with_ders)
+
+
+def test_post_outage_and_overload_in_both_modes(name, grids):
+    for grid in grids.values():
+        off = grid.evaluate(grid.post_outage_state)
+        assert off.feasible and off.restored_weighted == 0.0 and off.energized_loads == ()
+        assert 0.97 < off.v_min <= off.v_max < 1.03
+        on = grid.evaluate((1,) * len(grid.breaker_names))  # more load than DER: capacity trips
+        assert on.converged and not on.feasible
+        assert any(v.startswith("der_kw:") for v in on.violations)
+        assert on.restored_rated_kw == pytest.approx(grid.controllable_kw)
+
+
+def test_one_breaker_energizes_exactly_its_section(name, grids):
+    grid = grids["isolated"]
+    spec = load_spec(name)
+    # the first breaker of the first microgrid: a lateral head off the core
+    state = [0] * len(grid.breaker_names)
+    state[grid.microgrid_breakers[0][0]] = 1
+    result = grid.evaluate(state)
+    assert set(result.energized_loads) == set(grid.breaker_loads[grid.microgrid_breakers[0][0]])
+    assert result.feasible and result.restored_weighted > 0
+    assert spec.breakers[0].line  # line breakers: loads come from the section behind the line
+
+
+def test_regulators_neutral_and_capacitors_as_specified(name, grids):
+    grid, spec = grids["networked"], load_spec(name)
+    dss = grid.dss
+    assert spec.controls.regulator_taps == "neutral"
+    for reg in dss.RegControls.AllNames():
+        dss.RegControls.Name(reg)
+        dss.Transformers.Name(dss.RegControls.Transformer())
+        dss.Transformers.Wdg(dss.RegControls.Winding())
+        assert dss.Transformers.Tap() == 1.0
+    states = []
+    for cap in dss.Capacitors.AllNames():
+        dss.Capacitors.Name(cap)
+        states += dss.Capacitors.States()
+    assert states and all(s == (0 if spec.controls.capacitors == "open" else 1) for s in states)
+
+
+def test_map_marks_microgrids_and_energized_part(name, grids, tmp_path):
+    grid = grids["networked"]
+    state = [0] * len(grid.breaker_names)
+    state[0] = 1
+    path = draw_feeder_map(grid, state, tmp_path / "map.png")
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and 20_000 < len(data) < 300_000
+    assert len(grid.bus_coords) > 0.9 * len(grid.graph)  # coordinates from the feeder files
+
+
+def test_controls_and_coords_keys_are_validated():
+    data = yaml.safe_load(spec_path("ieee123").read_text())
+    with pytest.raises(SpecError, match="controls.regulator_taps"):
+        parse_spec({**data, "controls": {"regulator_taps": "boost"}}, source="x.yaml")
+    with pytest.raises(SpecError, match="controls: unknown key 'taps'"):
+        parse_spec({**data, "controls": {"taps": "neutral"}}, source="x.yaml")
+    with pytest.raises(SpecError, match="bus_coords"):
+        parse_spec({**data, "bus_coords": 3}, source="x.yaml")
+    missing = dataclasses.replace(load_spec("ieee123"), bus_coords="123Bus/nope.dat")
+    with pytest.raises(SpecError, match="bus_coords: file not found"):
+        RestorationGrid(missing)

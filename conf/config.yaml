@@ -8,7 +8,7 @@ defaults:
   - env: default
   - agent: dqn
 
-task: train          # train | optimum | report | fetch_feeders
+task: train          # train | optimum | report | feeder_map | fetch_feeders
 seed: 0
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
@@ -38,8 +38,17 @@ feeders:
   verify: true       # check every feeder file against feeders/manifest.sha256
 
 optimum:
+  method: auto       # auto: enumeration up to max_enumeration_states, the MILP above | enumeration | milp
   max_enumeration_states: 1048576   # exact enumeration up to 2^20 breaker states
   cache: true        # reuse an optimum computed for the same spec (user cache dir)
+  milp:              # LinDistFlow MILP (HiGHS), every answer re-checked in OpenDSS
+    gap: 1.0e-4      # relative MIP gap per solve
+    max_nodes: 100   # branch-and-bound nodes per solve (a deterministic work cap)
+    time_limit: 60   # seconds per solve, a safety net only
+    max_rounds: 100  # MILP solve + OpenDSS check rounds
+
+map:
+  state: optimum     # task=feeder_map highlights: optimum (verified) | post_outage | none (layout only)
 
 hydra:
   job:

@@ -1,7 +1,8 @@
-"""Verified optimum of a restoration case: exact enumeration of breaker states, checked in OpenDSS.
+"""Verified optimum of a restoration case, checked in OpenDSS: exact enumeration of breaker states
+for small cases, the LinDistFlow MILP (``marl_restore.milp``) above ``max_enumeration_states``.
 
-Results are cached per spec (content, coupling, limits) in the user cache so training runs compare
-against the same number without recomputing it.
+Results are cached per spec (content, coupling, limits) and method in the user cache so training
+runs compare against the same number without recomputing it.
 """
 
 from __future__ import annotations
@@ -44,18 +45,23 @@ def enumerate_optimum(grid: RestorationGrid, max_states: int = 1 << 20) -> dict:
     return {"method": "enumeration", "states_checked": 2 ** n, "states_feasible": feasible, "best": best}
 
 
+METHODS = ("auto", "enumeration", "milp")
+MILP_DEFAULTS = {"gap": 1e-4, "max_nodes": 100, "time_limit": 60.0, "max_rounds": 100}
+
+
 def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
     best = found["best"]
     return {
         "feeder": grid.spec.name,
         "coupling": grid.spec.coupling,
         "method": found["method"],
+        "feasible": best.feasible,  # False only when no state at all passes (nothing restorable)
         "available_kw": grid.available_kw,
         "controllable_kw": grid.controllable_kw,
         "optimum_weighted": best.restored_weighted,
         "optimum_kw": best.restored_kw,
         "optimum_rated_kw": best.restored_rated_kw,
-        "optimum_pct_of_generation": 100.0 * best.restored_rated_kw / grid.available_kw,
+        "optimum_pct_of_generation": 100.0 * best.restored_rated_kw / grid.available_kw if grid.available_kw else 0.0,
         "optimum_losses_kw": best.losses_kw,
         "optimum_state": list(best.state),
         "closed_breakers": [b for b, s in zip(grid.breaker_names, best.state) if s],
@@ -64,6 +70,16 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
         "der_kw": dict(zip(grid.der_names, best.der_kw)),
         "states_checked": found.get("states_checked"),
         "states_feasible": found.get("states_feasible"),
+        # enumeration is exact (its optimum is the bound); the MILP reports its first solve's bound
+        "upper_bound_weighted": found.get("upper_bound_weighted", best.restored_weighted),
+        "milp_gap": found.get("milp_gap"),
+        "milp_rounds": found.get("milp_rounds"),
+        "milp_solves": found.get("milp_solves"),
+        "milp_build_seconds": found.get("milp_build_seconds"),
+        "milp_solve_seconds": found.get("milp_solve_seconds"),
+        "milp_loss_allowance_kw": found.get("milp_loss_allowance_kw"),
+        "milp_history": found.get("milp_history"),
+        "verify_seconds": found.get("verify_seconds"),
         "limits": {
             "voltage_pu": list(grid.spec.limits.voltage_pu),
             "line_rating": grid.spec.limits.line_rating,
@@ -76,36 +92,80 @@ def optimum_cache_dir() -> Path:
     return Path(os.environ.get("MARL_RESTORE_CACHE", default_cache_dir().parent)) / "optimum"
 
 
-def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: bool = True) -> dict:
-    """The optimum summary for this grid's spec, from the cache when it was computed before."""
-    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{spec_fingerprint(grid)}.json"
+def resolve_method(grid: RestorationGrid, method: str, max_states: int) -> str:
+    if method not in METHODS:
+        raise ConfigError(f"optimum.method: '{method}' is not one of {list(METHODS)}")
+    if method == "auto":
+        return "enumeration" if 2 ** len(grid.breaker_names) <= max_states else "milp"
+    return method
+
+
+def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: bool = True,
+                  method: str = "auto", milp: dict | None = None) -> dict:
+    """The optimum summary for this grid's spec, from the cache when it was computed before.
+
+    ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
+    ``milp``: options for the MILP (keys of MILP_DEFAULTS).
+    """
+    method = resolve_method(grid, method, max_states)
+    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{method}-{spec_fingerprint(grid)}.json"
     if use_cache and path.is_file():
         summary = json.loads(path.read_text())
         summary["cached"] = True
         return summary
     start = time.perf_counter()
-    found = enumerate_optimum(grid, max_states)
+    if method == "enumeration":
+        found = enumerate_optimum(grid, max_states)
+    else:
+        from .milp import solve_milp
+
+        opts = {**MILP_DEFAULTS, **(milp or {})}
+        unknown = set(opts) - set(MILP_DEFAULTS)
+        if unknown:
+            raise ConfigError(f"optimum.milp: unknown key '{sorted(unknown)[0]}' (allowed: {sorted(MILP_DEFAULTS)})")
+        found = solve_milp(grid, mip_rel_gap=float(opts["gap"]), mip_max_nodes=int(opts["max_nodes"]),
+                           time_limit=float(opts["time_limit"]), max_rounds=int(opts["max_rounds"]))
     summary = optimum_summary(grid, found)
-    summary["seconds"] = time.perf_counter() - start
     # Re-check the answer on a fresh solve (no cache) before it is trusted.
+    t = time.perf_counter()
     check = grid.evaluate_fresh(summary["optimum_state"])
-    if not check.feasible or abs(check.restored_weighted - summary["optimum_weighted"]) > 1e-6:
+    if method == "enumeration":
+        summary["verify_seconds"] = time.perf_counter() - t
+    if summary["feasible"] and (not check.feasible
+                                or abs(check.restored_weighted - summary["optimum_weighted"]) > 1e-6):
         raise RuntimeError(f"optimum of {grid.spec.name} failed its OpenDSS re-check: {check.violations}")
+    summary["seconds"] = time.perf_counter() - start
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary, indent=2))
+        path.write_text(json.dumps(_plain(summary), indent=2))
     summary["cached"] = False
     return summary
+
+
+def _plain(value):
+    """JSON-safe copy (numpy scalars from the solvers become floats)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
+        return value.item()
+    return value
 
 
 def optimum_task(cfg: DictConfig) -> dict:
     grid = make_grid(cfg)
     start = time.perf_counter()
-    summary = solve_optimum(grid, cfg.optimum.max_enumeration_states, cfg.optimum.cache)
-    summary = {"task": "optimum", **summary, "seconds": summary.get("seconds", time.perf_counter() - start),
+    opt = cfg.optimum
+    milp = dict(opt.get("milp") or {})
+    summary = solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.get("method", "auto"), milp)
+    summary = {"task": "optimum", **_plain(summary), "seconds": summary.get("seconds", time.perf_counter() - start),
                "status": "complete"}
+    bound = summary["upper_bound_weighted"]
+    gap = f", bound {bound:.1f} (gap {100 * (bound - summary['optimum_weighted']) / bound:.2f}%)" if bound else ""
+    rounds = f", {summary['milp_rounds']} MILP round(s)" if summary.get("milp_rounds") else ""
     print(f"{grid.spec.name} ({grid.spec.coupling}) optimum by {summary['method']}: "
           f"{summary['optimum_rated_kw']:.1f} kW rated ({summary['optimum_kw']:.1f} kW served, "
-          f"{summary['optimum_pct_of_generation']:.2f}% of {summary['available_kw']:.0f} kW), "
-          f"closed: {', '.join(summary['closed_breakers'])}")
+          f"{summary['optimum_pct_of_generation']:.2f}% of {summary['available_kw']:.0f} kW){gap}{rounds}, "
+          f"closed: {', '.join(summary['closed_breakers']) or 'none'}")
     return summary

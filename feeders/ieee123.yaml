@@ -57,7 +57,7 @@ ders:
   - {name: pv4, bus: "197", phases: 3, kw: 250, kva: 300, mode: grid_forming}
   - {name: pv5, bus: "60", phases: 3, kw: 350, kva: 420, mode: grid_forming}
 microgrids:
-  # mg1: 1105 kW behind 10 breakers; core 4 buses from 160 (0 kW on it), ties Line.sw4, Line.sw5
+  # mg1: 1105 kW behind 10 breakers; core of 4 buses from 160 (0 kW on it), ties Line.sw4, Line.sw5
   - name: mg1
     ders: [pv1]
     breakers:
@@ -71,7 +71,7 @@ microgrids:
       - {name: cb_l87, line: l87}  # 88: 40.0 kW, 1 loads
       - {name: cb_l81, line: l81}  # 81: 120.0 kW, 4 loads
       - {name: cb_l90, line: l90}  # 91: 120.0 kW, 4 loads
-  # mg2: 755 kW behind 5 breakers; core 1 buses from 135 (0 kW on it), ties Line.sw3
+  # mg2: 755 kW behind 5 breakers; core of 1 bus from 135 (0 kW on it), ties Line.sw3
   - name: mg2
     ders: [pv2]
     breakers:
@@ -80,21 +80,21 @@ microgrids:
       - {name: cb_l45, line: l45}  # 47: 105.0 kW, 1 loads
       - {name: cb_l47, line: l47}  # 48: 210.0 kW, 1 loads
       - {name: cb_l48, line: l48}  # 49: 200.0 kW, 5 loads
-  # mg3: 460 kW behind 3 breakers; core 2 buses from 13 (0 kW on it), ties Line.sw3, Line.sw2
+  # mg3: 460 kW behind 3 breakers; core of 2 buses from 13 (0 kW on it), ties Line.sw3, Line.sw2
   - name: mg3
     ders: [pv3]
     breakers:
       - {name: cb_l12, line: l12}  # 34: 100.0 kW, 3 loads
       - {name: cb_l18, line: l18}  # 19: 80.0 kW, 2 loads
       - {name: cb_l19, line: l19}  # 21: 280.0 kW, 8 loads
-  # mg4: 320 kW behind 3 breakers; core 1 buses from 197 (0 kW on it), ties Line.sw5
+  # mg4: 320 kW behind 3 breakers; core of 1 bus from 197 (0 kW on it), ties Line.sw5
   - name: mg4
     ders: [pv4]
     breakers:
       - {name: cb_l118, line: l118}  # 101: 80.0 kW, 2 loads
       - {name: cb_l100, line: l100}  # 102: 100.0 kW, 3 loads
       - {name: cb_l107, line: l107}  # 109: 140.0 kW, 5 loads
-  # mg5: 450 kW behind 5 breakers; core 6 buses from 152 (100 kW on it), ties Line.sw4, Line.sw2
+  # mg5: 450 kW behind 5 breakers; core of 6 buses from 152 (100 kW on it), ties Line.sw4, Line.sw2
   - name: mg5
     ders: [pv5]
     breakers:

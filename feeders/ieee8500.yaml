@@ -64,7 +64,7 @@ ders:
   - {name: pv9, bus: m1047763, phases: 3, kw: 300, kva: 360, mode: grid_forming}
   - {name: pv10, bus: l3181545, phases: 3, kw: 180, kva: 216, mode: grid_forming}
 microgrids:
-  # mg1: 191 kW behind 7 breakers; core 43 buses from q16642 (157 kW on it), ties Line.v9111_48332_sw, Line.ln6298585-1, Line.ln5653460-5
+  # mg1: 191 kW behind 7 breakers; core of 43 buses from q16642 (157 kW on it), ties Line.v9111_48332_sw, Line.ln6298585-1, Line.ln5653460-5
   - name: mg1
     ders: [pv1]
     breakers:
@@ -75,7 +75,7 @@ microgrids:
       - {name: cb_ln6896673-6, line: ln6896673-6}  # m3763624: 35.6 kW, 2 loads
       - {name: cb_ln5928545-1, line: ln5928545-1}  # p827511: 16.3 kW, 3 loads
       - {name: cb_ln81354564-8, line: ln81354564-8}  # l3645810: 61.0 kW, 2 loads
-  # mg2: 375 kW behind 8 breakers; core 60 buses from e206209 (305 kW on it), ties Line.v9111_48332_sw, Line.l9191_48332_sw, Line.ln4625680_sw
+  # mg2: 375 kW behind 8 breakers; core of 60 buses from e206209 (305 kW on it), ties Line.v9111_48332_sw, Line.l9191_48332_sw, Line.ln4625680_sw
   - name: mg2
     ders: [pv2]
     breakers:
@@ -87,7 +87,7 @@ microgrids:
       - {name: cb_ln6138599-1, line: ln6138599-1}  # m1069488: 57.0 kW, 5 loads
       - {name: cb_ln5859996-1, line: ln5859996-1}  # p873787: 19.5 kW, 2 loads
       - {name: cb_ln6352702-1, line: ln6352702-1}  # p827575: 50.9 kW, 5 loads
-  # mg3: 172 kW behind 6 breakers; core 28 buses from m1047615 (114 kW on it), ties Line.ln6298585-1, Line.ln6259989-1
+  # mg3: 172 kW behind 6 breakers; core of 28 buses from m1047615 (114 kW on it), ties Line.ln6298585-1, Line.ln6259989-1
   - name: mg3
     ders: [pv3]
     breakers:
@@ -97,7 +97,7 @@ microgrids:
       - {name: cb_ln5986926-2, line: ln5986926-2}  # n1144664: 20.3 kW, 1 loads
       - {name: cb_ln6392124-1, line: ln6392124-1}  # p859135: 23.1 kW, 3 loads
       - {name: cb_ln6229795-3, line: ln6229795-3}  # n1137003: 19.5 kW, 4 loads
-  # mg4: 372 kW behind 6 breakers; core 13 buses from m3768670 (40 kW on it), ties Line.ln5653460-5, Line.ln4625713_sw
+  # mg4: 372 kW behind 6 breakers; core of 13 buses from m3768670 (40 kW on it), ties Line.ln5653460-5, Line.ln4625713_sw
   - name: mg4
     ders: [pv4]
     breakers:
@@ -107,7 +107,7 @@ microgrids:
       - {name: cb_ln6019479-1, line: ln6019479-1}  # p827536: 69.2 kW, 10 loads
       - {name: cb_ln5772710-2, line: ln5772710-2}  # m1026925: 71.0 kW, 11 loads
       - {name: cb_ln6260002-1, line: ln6260002-1}  # l2914324: 62.1 kW, 8 loads
-  # mg5: 664 kW behind 10 breakers; core 1 buses from e182732 (-0 kW on it), ties Line.l9191_48332_sw
+  # mg5: 664 kW behind 10 breakers; core of 1 bus from e182732 (0 kW on it), ties Line.l9191_48332_sw
   - name: mg5
     ders: [pv5]
     breakers:
@@ -121,7 +121,7 @@ microgrids:
       - {name: cb_ln6047580-2, line: ln6047580-2}  # l3048221: 49.5 kW, 6 loads
       - {name: cb_ln5472362-1, line: ln5472362-1}  # p903360: 78.9 kW, 12 loads
       - {name: cb_ln6350543-1, line: ln6350543-1}  # l2673319: 64.5 kW, 5 loads
-  # mg6: 603 kW behind 11 breakers; core 8 buses from q14413 (24 kW on it), ties Line.ln4625713_sw, Line.ln6138604-1
+  # mg6: 603 kW behind 11 breakers; core of 8 buses from q14413 (24 kW on it), ties Line.ln4625713_sw, Line.ln6138604-1
   - name: mg6
     ders: [pv6]
     breakers:
@@ -136,7 +136,7 @@ microgrids:
       - {name: cb_ln5895775-1, line: ln5895775-1}  # m1027027: 50.9 kW, 4 loads
       - {name: cb_ln6077808-1, line: ln6077808-1}  # m1027071: 61.0 kW, 6 loads
       - {name: cb_ln5803300-1, line: ln5803300-1}  # l2876812: 76.3 kW, 11 loads
-  # mg7: 540 kW behind 8 breakers; core 1 buses from l3085398 (10 kW on it), ties Line.ln6138604-1
+  # mg7: 540 kW behind 8 breakers; core of 1 bus from l3085398 (10 kW on it), ties Line.ln6138604-1
   - name: mg7
     ders: [pv7]
     breakers:
@@ -148,7 +148,7 @@ microgrids:
       - {name: cb_ln5744326-1, line: ln5744326-1}  # m1009838: 67.1 kW, 8 loads
       - {name: cb_ln6258429-1, line: ln6258429-1}  # m1026767: 61.2 kW, 8 loads
       - {name: cb_ln5472343-1, line: ln5472343-1}  # l2801896: 68.1 kW, 9 loads
-  # mg8: 448 kW behind 7 breakers; core 17 buses from q14411 (72 kW on it), ties Line.ln4625680_sw, Line.ln6375549-3
+  # mg8: 448 kW behind 7 breakers; core of 17 buses from q14411 (72 kW on it), ties Line.ln4625680_sw, Line.ln6375549-3
   - name: mg8
     ders: [pv8]
     breakers:
@@ -159,7 +159,7 @@ microgrids:
       - {name: cb_ln5502530-1, line: ln5502530-1}  # l3066813: 90.5 kW, 11 loads
       - {name: cb_ln6407748-2, line: ln6407748-2}  # m1047453: 80.8 kW, 9 loads
       - {name: cb_ln6411384-1, line: ln6411384-1}  # m1047471: 80.8 kW, 9 loads
-  # mg9: 527 kW behind 9 breakers; core 1 buses from m1047763 (0 kW on it), ties Line.ln6259989-1
+  # mg9: 527 kW behind 9 breakers; core of 1 bus from m1047763 (0 kW on it), ties Line.ln6259989-1
   - name: mg9
     ders: [pv9]
     breakers:
@@ -172,7 +172,7 @@ microgrids:
       - {name: cb_ln5895805-1, line: ln5895805-1}  # l3235246: 58.4 kW, 9 loads
       - {name: cb_ln5532738-1, line: ln5532738-1}  # m1047824: 48.7 kW, 7 loads
       - {name: cb_ln5742816-2, line: ln5742816-2}  # m1069731: 68.1 kW, 6 loads
-  # mg10: 309 kW behind 5 breakers; core 1 buses from l3181545 (6 kW on it), ties Line.ln6375549-3
+  # mg10: 309 kW behind 5 breakers; core of 1 bus from l3181545 (6 kW on it), ties Line.ln6375549-3
   - name: mg10
     ders: [pv10]
     breakers:

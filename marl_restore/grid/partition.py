@@ -410,7 +410,7 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
         used += 1
     for mg in microgrids:
         sections(mg)
-        mg.core_kw = math.fsum(topo.bus_kw.get(n, 0.0) for n in mg.buses) - mg.controllable_kw
+        mg.core_kw = max(0.0, math.fsum(topo.bus_kw.get(n, 0.0) for n in mg.buses) - mg.controllable_kw)
         depth = nx.shortest_path_length(tree.subgraph(mg.buses), mg.root)
         mg.breakers.sort(key=lambda b: (depth[b.child], b.element))
 
@@ -467,8 +467,9 @@ def render(case: Case) -> str:
     out.append("microgrids:")
     for i, mg in enumerate(case.microgrids):
         ties = ", ".join(_element(t) for t in mg.ties)
-        out.append(f"  # {mg.name}: {mg.controllable_kw:.0f} kW behind {len(mg.breakers)} breakers; core "
-                   f"{len(mg.core)} buses from {mg.root} ({mg.core_kw:.0f} kW on it), ties {ties or 'none'}")
+        buses = f"{len(mg.core)} bus{'es' if len(mg.core) > 1 else ''}"
+        out.append(f"  # {mg.name}: {mg.controllable_kw:.0f} kW behind {len(mg.breakers)} breakers; core of "
+                   f"{buses} from {mg.root} ({mg.core_kw:.0f} kW on it), ties {ties or 'none'}")
         out += [f"  - name: {mg.name}", f"    ders: [pv{i + 1}]", "    breakers:"]
         for b in mg.breakers:
             line = b.element.split(".", 1)[1]

@@ -486,7 +486,6 @@ class RestorationMILP:
     def __init__(self, net: Network, groups: list[int] | None = None, options: dict | None = None):
         self.net = net
         self.groups = list(range(len(net.groups))) if groups is None else list(groups)
-        self.cuts: list[tuple[dict[int, float], float, float]] = []  # rows added after the build
         self._build(options or {})
 
     def _build(self, options: dict) -> None:
@@ -695,7 +694,6 @@ class RestorationMILP:
             val = np.array([terms[k] for k in idx])
             self.h.addRow(lo, hi, len(idx), idx, val)
             self.lp.addRow(lo, hi, len(idx), idx, val)
-            self.cuts.append((terms, lo, hi))
         else:
             self.m.row(terms, lo, hi)
 
@@ -725,7 +723,7 @@ class RestorationMILP:
 
     def add_cover_cut(self, sections: set[int]) -> None:
         """Not every one of these (controllable, energized) sections together."""
-        cols = [self.e[s] for s in sections if s in self.net.parent]
+        cols = [self.e[s] for s in sorted(sections) if s in self.net.parent]
         self._row({c: 1.0 for c in cols}, -math.inf, len(cols) - 1, True)
 
     def add_no_good(self, energized: set[int]) -> None:

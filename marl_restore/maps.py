@@ -160,11 +160,9 @@ def feeder_map_task(cfg) -> dict:
     grid = make_grid(cfg)
     state, extra = None, {}
     if which == "optimum":
-        from .optimum import solve_optimum
+        from .optimum import optimum_from_config
 
-        opt = cfg.optimum
-        found = solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.get("method", "auto"),
-                              dict(opt.get("milp") or {}))
+        found = optimum_from_config(grid, cfg)
         state = tuple(found["optimum_state"])
         extra = {"optimum_weighted": found["optimum_weighted"], "method": found["method"]}
     elif which == "post_outage":

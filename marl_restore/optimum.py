@@ -153,12 +153,17 @@ def _plain(value):
     return value
 
 
+def optimum_from_config(grid: RestorationGrid, cfg: DictConfig) -> dict:
+    """The optimum with the ``optimum`` config section's method and MILP options."""
+    opt = cfg.optimum
+    return solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.get("method", "auto"),
+                         dict(opt.get("milp") or {}))
+
+
 def optimum_task(cfg: DictConfig) -> dict:
     grid = make_grid(cfg)
     start = time.perf_counter()
-    opt = cfg.optimum
-    milp = dict(opt.get("milp") or {})
-    summary = solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.get("method", "auto"), milp)
+    summary = optimum_from_config(grid, cfg)
     summary = {"task": "optimum", **_plain(summary), "seconds": summary.get("seconds", time.perf_counter() - start),
                "status": "complete"}
     bound = summary["upper_bound_weighted"]

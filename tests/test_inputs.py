@@ -98,3 +98,10 @@ def test_corrupt_feeder_file_is_named(tmp_path):
         ensure_feeder("13Bus", tmp_path)
     # A user's own copy is accepted when verification is switched off.
     assert ensure_feeder("13Bus", tmp_path, verify_files=False) == tmp_path / "13Bus"
+
+
+def test_load_model_is_read_from_the_spec(tmp_path):
+    stock = load_spec(write_variant(tmp_path, lambda d: set_key(d, "load_model", "stock")))
+    assert stock.load_model == "stock" and load_spec("ieee13").load_model == "constant_power"
+    with pytest.raises(SpecError, match="load_model: 'zip'"):
+        load_spec(write_variant(tmp_path, lambda d: set_key(d, "load_model", "zip")))

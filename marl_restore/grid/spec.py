@@ -264,6 +264,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         limits=limits,
         controls=controls,
         bus_coords=bus_coords,
+        load_model=_choice(f"{source}: load_model", data.get("load_model", "constant_power"), LOAD_MODELS),
         source=source,
     )
 

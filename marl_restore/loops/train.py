@@ -26,7 +26,7 @@ from ..agents import DQNConfig, JointEpsilonGreedy, epsilon, make_agents
 from ..build import make_env
 from ..errors import ConfigError
 from ..figures import sequence_csv, sequence_plot, training_curve
-from ..optimum import solve_optimum
+from ..optimum import optimum_from_config
 from ..results import run_dir, write_results
 from ..tracking import Tracker
 from .evaluate import decentralized_rollout
@@ -91,7 +91,7 @@ def train_task(cfg: DictConfig) -> dict:
     agent_cfg = DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
     env = make_env(cfg)
     grid = env.grid
-    optimum = solve_optimum(grid, cfg.optimum.max_enumeration_states, cfg.optimum.cache)
+    optimum = optimum_from_config(grid, cfg)
     agents = make_agents(env, agent_cfg)
     repair = env.is_joint_valid if (env.masked and agent_cfg.repair) else None
     selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,

@@ -132,6 +132,8 @@ def test_checkpoint_restores_the_training_state(short_run):
     for agent in agents:
         agent.load(short_run / "run" / "checkpoints" / f"{agent.name}.pt")
         assert agent.optimizer.state_dict()["state"]  # Adam moments came back too
+        agent.buffer.loads(short_run / "run" / "checkpoints" / f"{agent.name}_buffer")
+        assert len(agent.buffer) == 30 * env.horizon  # every transition of the run, restorable
     trainer = torch.load(short_run / "run" / "checkpoints" / "trainer.pt", weights_only=False)
     assert trainer["episode"] == 30 and {"selector_rng", "torch_rng", "numpy_rng", "python_rng"} <= set(trainer)
 

@@ -52,6 +52,7 @@ def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     for agent in agents:
         agent.save(directory / f"{agent.name}.pt")
+        agent.buffer.dumps(directory / f"{agent.name}_buffer")
     torch.save({"episode": episode, "selector_rng": selector.generator.get_state(), "epsilon": selector.eps,
                 "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
                 "python_rng": random.getstate()}, directory / "trainer.pt")

@@ -194,3 +194,15 @@ def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
     runs = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").search_runs(
         [MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_experiment_by_name("ieee13").experiment_id])
     assert sorted(r.info.run_name for r in runs) == ["job0", "job1", "job2"]
+
+
+def test_failed_run_ends_failed_and_says_so(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "checkpoints").write_text("not a folder")  # the first checkpoint cannot be written
+    proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=50", "train.checkpoint_every=5")
+    assert proc.returncode != 0
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["status"] == "failed" and results["episodes"] == 5 and "error" in results
+    assert "optimality_gap" not in results
+    run = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(results["mlflow_run_id"])
+    assert run.info.status == "FAILED" and run.data.tags["status"] == "failed"

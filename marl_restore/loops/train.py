@@ -157,13 +157,13 @@ def train_task(cfg: DictConfig) -> dict:
                     if tcfg.keep_best and (best is None or score >= best[0]):  # ties: the later policy
                         best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in agents])
                 history.append(row)
+                results["episodes"] = episode
                 tracker.log({**{k: v for k, v in row.items() if k != "episode"},
                              **{f"loss_{k}": v for k, v in losses.items()}}, step=episode)
                 if episode % tcfg.log_every == 0:
                     tracker.flush()
                 if tcfg.checkpoint_every and episode % tcfg.checkpoint_every == 0:
                     save_checkpoint(out / "checkpoints", agents, episode, selector)
-                results["episodes"] = episode
                 stop.check()
                 bar.update(1)
                 bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_pct']:.1f}%",
@@ -225,6 +225,7 @@ def train_task(cfg: DictConfig) -> dict:
         tracker.set_tags({"status": "complete"})
     print(f"{name}: restored {results['restored_rated_kw']:.1f} kW rated "
           f"({results['restored_pct_of_generation']:.2f}% of {grid.available_kw:.0f} kW), "
+          f"verified optimum {optimum['optimum_weighted']:.1f} ({optimum['method']}), "
           f"gap {results['optimality_gap']:.4f}, violations train/eval {violations_train}/"
           f"{results['violations_eval']}, {results['train_seconds']:.1f} s")
     return results

@@ -113,3 +113,15 @@ def test_isolated_mode_splits_the_feeder(grid):
     result = isolated.evaluate((0, 0, 0, 0, 0, 0, 1, 0, 0))  # 1150 kW on MG2's own 1600 kW
     assert result.feasible and result.der_kw[0] == pytest.approx(0.0, abs=1e-3)
     assert math.isclose(result.der_kw[1] / 1000, result.der_kw[2] / 600, rel_tol=1e-4)
+
+
+def test_budget_screen_is_exact(grid):
+    screened = 0
+    check = RestorationGrid("ieee13", cache_size=0)
+    for state in itertools.product((0, 1), repeat=9):
+        truth = check.evaluate(state).feasible
+        if grid.over_budget(state):
+            screened += 1
+            assert not truth, state  # the screen only ever rules out infeasible states
+        assert grid.is_feasible(state) == truth
+    assert screened > 50  # and it decides a good share of them without a power flow

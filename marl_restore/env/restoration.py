@@ -133,7 +133,7 @@ class RestorationEnv(EnvBase):
     def _solve_feeder_mask(self, state: tuple[int, ...]) -> np.ndarray:
         """[close b0, open b0, ...] validity for the whole feeder, one cached evaluation per breaker."""
         closed = np.array(state, dtype=bool)
-        flip_ok = np.array([self.grid.evaluate(state[:i] + (1 - s,) + state[i + 1:]).feasible
+        flip_ok = np.array([self.grid.is_feasible(state[:i] + (1 - s,) + state[i + 1:])
                             for i, s in enumerate(state)], dtype=bool)
         return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
 
@@ -166,7 +166,7 @@ class RestorationEnv(EnvBase):
 
     def is_joint_valid(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> bool:
         """Whether the joint action leads to a feasible grid (cached power flow)."""
-        return self.grid.evaluate(self.joint_next_state(actions, state)).feasible
+        return self.grid.is_feasible(self.joint_next_state(actions, state))
 
     def _action_indices(self, actions) -> list[int]:
         if isinstance(actions, TensorDictBase):

@@ -284,8 +284,11 @@ class RestorationGrid:
         for name in set(load_bus) - set(controlled):
             self._cmd(f"load.{name}.enabled=false")
         if spec.load_model == "constant_power":
+            # Rated power down to 0.5 pu (OpenDSS's default switches to constant Z below 0.95 pu), so
+            # within any voltage band a feasible state draws exactly its rated load.
             for name in controlled:
                 self._cmd(f"load.{name}.model=1")
+                self._cmd(f"load.{name}.vminpu=0.5")
 
         # DERs
         self.der_section = [section_of[d.bus.split(".")[0]] for d in spec.ders]
@@ -377,14 +380,39 @@ class RestorationGrid:
     def controllable_weighted(self) -> float:
         return float((self.load_rated_kw * self.load_weight).sum())
 
-    def islands(self, state) -> list[set[int]]:
+    def _union_find(self, state) -> UnionFind:
         uf = UnionFind(range(self.n_sections))
         for (a, b), closed in zip(self._breaker_ends, state):
             if closed:
                 uf.union(a, b)
         for a, b in self._tie_ends:
             uf.union(a, b)
-        return [set(s) for s in uf.to_sets()]
+        return uf
+
+    def islands(self, state) -> list[set[int]]:
+        return [set(s) for s in self._union_find(state).to_sets()]
+
+    def over_budget(self, state) -> bool:
+        """Exact screen without a power flow: some island's rated load exceeds its DERs' kW.
+
+        With constant-power loads a feasible state serves its rated load, and losses are positive,
+        so such a state always violates a DER's kW capacity.
+        """
+        if self.spec.load_model != "constant_power":
+            return False
+        uf = self._union_find(state)
+        load_root = np.array([uf[sec] for sec in self.load_section])
+        tol = 1.0 + self.spec.limits.der_tolerance
+        for root in {uf[self.der_section[i]] for i in range(len(self.der_names)) if self._gfm[i]}:
+            capacity = sum(self.der_kw_cap[i] for i in range(len(self.der_names)) if uf[self.der_section[i]] == root)
+            if self.load_rated_kw[load_root == root].sum() > capacity * tol:
+                return True
+        return False
+
+    def is_feasible(self, state) -> bool:
+        """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
+        key = tuple(int(s) for s in state)
+        return not self.over_budget(key) and self.evaluate(key).feasible
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, state) -> GridResult:

@@ -72,6 +72,7 @@ class RestorationGrid:
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
         self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._solve)
+        self._feasible_cached = functools.lru_cache(maxsize=cache_size)(self._feasible)
         self.post_outage_state = (0,) * len(self.breaker_names)
         self.reset()
 
@@ -411,8 +412,10 @@ class RestorationGrid:
 
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
-        key = tuple(int(s) for s in state)
-        return not self.over_budget(key) and self.evaluate(key).feasible
+        return self._feasible_cached(tuple(int(s) for s in state))
+
+    def _feasible(self, state: tuple[int, ...]) -> bool:
+        return not self.over_budget(state) and self.evaluate(state).feasible
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, state) -> GridResult:
@@ -427,6 +430,7 @@ class RestorationGrid:
 
     def cache_clear(self) -> None:
         self._evaluate_cached.cache_clear()
+        self._feasible_cached.cache_clear()
 
     def reset(self) -> GridResult:
         """Back to the post-outage state (every breaker open), solved in the engine."""

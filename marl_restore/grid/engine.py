@@ -393,6 +393,22 @@ class RestorationGrid:
     def islands(self, state) -> list[set[int]]:
         return [set(s) for s in self._union_find(state).to_sets()]
 
+    def _energized_islands(self, state) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
+        """Island index per section; per island with a grid-forming DER, its DERs and reference unit
+        (the largest grid-forming one). Islands without one stay dead."""
+        island_of = np.empty(self.n_sections, dtype=np.int64)
+        for k, isl in enumerate(self._union_find(state).to_sets()):
+            island_of[list(isl)] = k
+        der_island = island_of[self.der_section]
+        members, reference = {}, {}
+        for k in dict.fromkeys(der_island.tolist()):
+            ders = [i for i in range(len(self.der_names)) if der_island[i] == k]
+            gfm = [i for i in ders if self._gfm[i]]
+            if gfm:
+                members[k] = ders
+                reference[k] = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
+        return island_of, members, reference
+
     def over_budget(self, state) -> bool:
         """Exact screen without a power flow: some island's rated load exceeds its DERs' kW.
 
@@ -401,14 +417,11 @@ class RestorationGrid:
         """
         if self.spec.load_model != "constant_power":
             return False
-        uf = self._union_find(state)
-        load_root = np.array([uf[sec] for sec in self.load_section])
+        island_of, members, _ = self._energized_islands(state)
+        load_island = island_of[self.load_section]
         tol = 1.0 + self.spec.limits.der_tolerance
-        for root in {uf[self.der_section[i]] for i in range(len(self.der_names)) if self._gfm[i]}:
-            capacity = sum(self.der_kw_cap[i] for i in range(len(self.der_names)) if uf[self.der_section[i]] == root)
-            if self.load_rated_kw[load_root == root].sum() > capacity * tol:
-                return True
-        return False
+        return any(self.load_rated_kw[load_island == k].sum() > self.der_kw_cap[ders].sum() * tol
+                   for k, ders in members.items())
 
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
@@ -453,21 +466,8 @@ class RestorationGrid:
                 self._applied[i] = closed
 
         # Islands, their reference unit and their PQ share.
-        energized_sections: set[int] = set()
-        reference = {}  # island index -> DER index
-        members: dict[int, list[int]] = {}
-        islands = self.islands(state)
-        island_of = np.empty(self.n_sections, dtype=np.int64)
-        for k, isl in enumerate(islands):
-            island_of[list(isl)] = k
-        for k, isl in enumerate(islands):
-            ders = [i for i, s in enumerate(self.der_section) if s in isl]
-            gfm = [i for i in ders if self._gfm[i]]
-            if not gfm:
-                continue
-            ref = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
-            reference[k], members[k] = ref, ders
-            energized_sections |= isl
+        island_of, members, reference = self._energized_islands(state)
+        energized_sections = set(np.flatnonzero(np.isin(island_of, list(members))).tolist())
         for i, d in enumerate(self.spec.ders):
             if self._gfm[i]:
                 on = i in reference.values()
@@ -475,8 +475,8 @@ class RestorationGrid:
                     self._switch(f"line.{d.name}_gfm", on)
                     self._applied_gfm[d.name] = on
 
-        load_on = np.isin(self.load_section, list(energized_sections))
         load_island = island_of[self.load_section]
+        load_on = np.isin(load_island, list(members))
         p_target = np.zeros(len(self.der_names))
         q_target = np.zeros(len(self.der_names))
         for k, ders in members.items():

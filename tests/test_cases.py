@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 import yaml
 
@@ -87,6 +88,33 @@ def test_one_breaker_energizes_exactly_its_section(name, grids):
     assert set(result.energized_loads) == set(grid.breaker_loads[grid.microgrid_breakers[0][0]])
     assert result.feasible and result.restored_weighted > 0
     assert spec.breakers[0].line  # line breakers: loads come from the section behind the line
+
+
+def test_breakers_behind_open_ones_share_the_solve(name, grids):
+    """Closing a breaker whose sections stay dead changes no power flow: one solve serves both
+    states, and the shared result equals a fresh solve of the state as given."""
+    grid = grids["networked"]
+    rng = np.random.default_rng(0)
+    n = len(grid.breaker_names)
+    pairs = []
+    for _ in range(400):
+        state = tuple(int(x) for x in rng.random(n) < 0.3)
+        if grid.canonical(state) != state:
+            pairs.append(state)
+        if len(pairs) == 3:
+            break
+    assert pairs, "every sampled state has all its closed breakers energized"
+    for state in pairs:
+        grid.cache_clear()
+        shared = grid.evaluate(grid.canonical(state))
+        result = grid.evaluate(state)
+        assert grid.solve_cache_info().misses == 1 and result.state == state
+        fresh = grid.evaluate_fresh(state)
+        assert (fresh.feasible, fresh.violations, fresh.energized_loads) == (
+            result.feasible, result.violations, result.energized_loads) == (
+            shared.feasible, shared.violations, shared.energized_loads)
+        for field in ("restored_kw", "losses_kw", "v_min", "v_max", "max_line_loading"):
+            assert getattr(fresh, field) == pytest.approx(getattr(result, field), rel=1e-6, abs=1e-6)
 
 
 def test_regulators_neutral_and_capacitors_as_specified(name, grids):

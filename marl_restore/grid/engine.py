@@ -13,6 +13,7 @@ Islanded model (see ``feeders/*.yaml`` for the choices per case):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -71,8 +72,11 @@ class RestorationGrid:
         self._build()
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
-        self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._solve)
+        # Two cache levels: breaker state -> result, and the solve per electrically distinct state.
+        self._solve_cached = functools.lru_cache(maxsize=cache_size)(self._solve)
+        self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._evaluate)
         self._feasible_cached = functools.lru_cache(maxsize=cache_size)(self._feasible)
+        self._budget_cached = functools.lru_cache(maxsize=cache_size)(lambda s: not self.over_budget(s))
         self.post_outage_state = (0,) * len(self.breaker_names)
         self.reset()
 
@@ -409,6 +413,16 @@ class RestorationGrid:
                 reference[k] = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
         return island_of, members, reference
 
+    def canonical(self, state) -> tuple[int, ...]:
+        """The same power flow with every closed breaker outside an energized island shown open.
+
+        A breaker between two dead sections carries nothing; states that differ only there share
+        one solve (most flips far from the energized region are such no-ops).
+        """
+        state = tuple(int(s) for s in state)
+        island_of, members, _ = self._energized_islands(state)
+        return tuple(int(s and island_of[a] in members) for s, (a, _) in zip(state, self._breaker_ends))
+
     def over_budget(self, state) -> bool:
         """Exact screen without a power flow: some island's rated load exceeds its DERs' kW.
 
@@ -423,27 +437,43 @@ class RestorationGrid:
         return any(self.load_rated_kw[load_island == k].sum() > self.der_kw_cap[ders].sum() * tol
                    for k, ders in members.items())
 
+    def within_budget(self, state) -> bool:
+        """``not over_budget(state)``, cached: the necessary condition alone, no power flow."""
+        return self._budget_cached(tuple(int(s) for s in state))
+
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
         return self._feasible_cached(tuple(int(s) for s in state))
 
     def _feasible(self, state: tuple[int, ...]) -> bool:
-        return not self.over_budget(state) and self.evaluate(state).feasible
+        return self.within_budget(state) and self.evaluate(state).feasible
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, state) -> GridResult:
-        """Cached: the same breaker state returns the same result without solving again."""
+        """Cached: the same breaker state, or one with the same power flow (``canonical``), returns
+        the stored result without solving again."""
         return self._evaluate_cached(tuple(int(s) for s in state))
+
+    def _evaluate(self, state: tuple[int, ...]) -> GridResult:
+        canonical = self.canonical(state)
+        result = self._solve_cached(canonical)
+        return result if canonical == state else dataclasses.replace(result, state=state)
 
     def evaluate_fresh(self, state) -> GridResult:
         return self._solve(tuple(int(s) for s in state))
 
     def cache_info(self):
+        """Hits and misses of ``evaluate`` per breaker state (``solve_cache_info``: actual solves)."""
         return self._evaluate_cached.cache_info()
 
+    def solve_cache_info(self):
+        return self._solve_cached.cache_info()
+
     def cache_clear(self) -> None:
+        self._solve_cached.cache_clear()
         self._evaluate_cached.cache_clear()
         self._feasible_cached.cache_clear()
+        self._budget_cached.cache_clear()
 
     def reset(self) -> GridResult:
         """Back to the post-outage state (every breaker open), solved in the engine."""

@@ -20,7 +20,7 @@ def make_grid(cfg: DictConfig) -> RestorationGrid:
     )
 
 
-ENV_KEYS = ("horizon", "masked", "single_agent", "noop", "penalty", "end_on_violation")
+ENV_KEYS = ("horizon", "masked", "single_agent", "noop", "penalty", "end_on_violation", "mask_check")
 
 
 def _env_kwargs(env_cfg: dict) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import pickle
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -87,6 +88,25 @@ def test_masks_are_single_action_feasibility(envs, reference):
     assert not envs[False, False].action_masks(state)["mg1"][4]
     unmasked = RestorationEnv(env.grid, masked=False)
     assert all(m.all() for m in unmasked.action_masks(state).values())
+
+
+def test_budget_masks_are_the_screen_alone(envs, reference):
+    exact = envs[False, False]
+    budget = RestorationEnv(exact.grid, mask_check="budget")
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        state = tuple(int(x) for x in rng.integers(0, 2, 9))
+        fast, full = budget.action_masks(state), exact.action_masks(state)
+        for group, breakers in budget.group_breakers.items():
+            assert bool((full[group] <= fast[group]).all())  # never masks out a valid action
+            for local, k in enumerate(breakers):
+                for a, closed in ((2 * local, 1), (2 * local + 1, 0)):
+                    nxt = list(state)
+                    nxt[k] = closed
+                    no_op = state[k] == closed
+                    assert fast[group][a].item() == (no_op or not reference.over_budget(nxt))
+    with pytest.raises(ConfigError, match="env.mask_check: 'lazy'"):
+        RestorationEnv(exact.grid, mask_check="lazy")
 
 
 @settings(max_examples=60, deadline=None)

@@ -21,9 +21,9 @@ from marl_restore.env import RestorationEnv
 from marl_restore.loops.train import stay_action
 
 
-@pytest.fixture(scope="module")
-def env():
-    return RestorationEnv("ieee13", horizon=10)
+@pytest.fixture(scope="module", params=["power_flow", "budget"])
+def env(request):
+    return RestorationEnv("ieee13", horizon=10, mask_check=request.param)
 
 
 @pytest.fixture(scope="module")

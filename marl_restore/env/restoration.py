@@ -38,6 +38,7 @@ from ..errors import ConfigError
 from ..grid import FeederSpec, RestorationGrid, SpecError
 
 CENTRAL = "central"
+MASK_CHECKS = ("power_flow", "budget")
 ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
              "reward", "done", "terminated", "truncated", "next")
 
@@ -50,6 +51,10 @@ class RestorationEnv(EnvBase):
         grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
         horizon: steps per episode.
         masked: emit the grid's action masks; ``False`` emits all-True masks (the paper's "pure" agents).
+        mask_check: how a candidate flip is judged for the mask. ``"power_flow"``: the exact power
+            budget screen, then an OpenDSS solve (the mask is exact). ``"budget"``: the budget screen
+            alone (no solve per candidate); the remaining limits are enforced by the joint check the
+            repair step makes (``is_joint_valid``), as in the paper's Algorithm 1.
         single_agent: one group ``"central"`` controlling every breaker.
         noop: append a do-nothing action to every group's action space.
         penalty: reward M of a joint action that breaks a constraint (the action is rolled back).
@@ -62,7 +67,7 @@ class RestorationEnv(EnvBase):
     def __init__(self, grid: RestorationGrid | FeederSpec | str | Path = "ieee13", *,
                  grid_kwargs: Mapping | None = None, horizon: int = 10, masked: bool = True,
                  single_agent: bool = False, noop: bool = False, penalty: float = -1.0,
-                 end_on_violation: bool = False, seed: int | None = None):
+                 end_on_violation: bool = False, mask_check: str = "power_flow", seed: int | None = None):
         super().__init__(device="cpu", batch_size=())
         if not isinstance(horizon, numbers.Integral) or isinstance(horizon, bool) or horizon < 1:
             raise ConfigError(f"env.horizon: expected a positive integer, got {horizon!r}")
@@ -72,6 +77,8 @@ class RestorationEnv(EnvBase):
                            ("end_on_violation", end_on_violation)):
             if not isinstance(value, bool):
                 raise ConfigError(f"env.{key}: expected true or false, got {value!r}")
+        if mask_check not in MASK_CHECKS:
+            raise ConfigError(f"env.mask_check: '{mask_check}' is not one of {list(MASK_CHECKS)}")
         if isinstance(grid, RestorationGrid):
             if grid_kwargs:
                 raise ConfigError("grid_kwargs: only used when the env builds its own grid")
@@ -80,6 +87,7 @@ class RestorationEnv(EnvBase):
             self.grid = RestorationGrid(grid, **dict(grid_kwargs or {}))
         self.horizon, self.masked, self.single_agent = int(horizon), masked, single_agent
         self.noop, self.penalty, self.end_on_violation = noop, float(penalty), end_on_violation
+        self.mask_check = mask_check
 
         g = self.grid
         n = len(g.breaker_names)
@@ -131,10 +139,10 @@ class RestorationEnv(EnvBase):
 
     # ------------------------------------------------------------------ masks and the joint oracle
     def _solve_feeder_mask(self, state: tuple[int, ...]) -> np.ndarray:
-        """[close b0, open b0, ...] validity for the whole feeder, one cached evaluation per breaker."""
+        """[close b0, open b0, ...] validity for the whole feeder, one cached check per breaker."""
         closed = np.array(state, dtype=bool)
-        flip_ok = np.array([self.grid.is_feasible(state[:i] + (1 - s,) + state[i + 1:])
-                            for i, s in enumerate(state)], dtype=bool)
+        check = self.grid.is_feasible if self.mask_check == "power_flow" else self.grid.within_budget
+        flip_ok = np.array([check(state[:i] + (1 - s,) + state[i + 1:]) for i, s in enumerate(state)], dtype=bool)
         return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:

@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 
 from ..tracking import tracking_uri
 
-COLUMNS = ("restored_pct_of_generation", "optimality_gap", "episodes_to_converge", "violations_train",
+COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes_to_converge", "violations_train",
            "violations_eval", "train_seconds", "solution_seconds")
 
 
@@ -31,6 +31,7 @@ def summarize(client: MlflowClient, feeder: str) -> list[dict]:
         for col in COLUMNS:
             values = [r.data.metrics[col] for r in group if col in r.data.metrics]
             row[col] = statistics.median(values) if values else None
+            row[f"{col}_min"] = min(values) if values else None
             row[f"{col}_max"] = max(values) if values else None
         # A run that never reached the target gap has no episodes_to_converge.
         row["converged_runs"] = sum("episodes_to_converge" in r.data.metrics for r in group)
@@ -39,15 +40,21 @@ def summarize(client: MlflowClient, feeder: str) -> list[dict]:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = "| experiment | runs | restored % | gap | episodes to converge | violations train/eval | train s | solution s |"
-    lines = [head, "|" + "---|" * 8]
+    """Medians, with [min, max] over seeds where it matters."""
+    head = ("| experiment | runs | episodes | restored % | gap | episodes to converge | violations train/eval "
+            "| train s | solution s |")
+    lines = [head, "|" + "---|" * 9]
     for r in rows:
-        def f(key, fmt):
-            return "n/a" if r[key] is None else format(r[key], fmt)
-        lines.append(f"| {r['experiment']} | {r['runs']} | {f('restored_pct_of_generation', '.2f')} | "
-                     f"{f('optimality_gap', '.4f')} | {f('episodes_to_converge', '.0f')} "
-                     f"({r['converged_runs']}/{r['runs']}) | {f('violations_train', '.0f')}/"
-                     f"{f('violations_eval', '.0f')} | {f('train_seconds', '.1f')} | {f('solution_seconds', '.4f')} |")
+        def f(key, fmt, spread=False):
+            if r[key] is None:
+                return "n/a"
+            text = format(r[key], fmt)
+            return f"{text} [{r[key + '_min']:{fmt}}, {r[key + '_max']:{fmt}}]" if spread and r["runs"] > 1 else text
+        lines.append(f"| {r['experiment']} | {r['runs']} | {f('episodes', '.0f')} | "
+                     f"{f('restored_pct_of_generation', '.2f', True)} | {f('optimality_gap', '.4f', True)} | "
+                     f"{f('episodes_to_converge', '.0f')} ({r['converged_runs']}/{r['runs']}) | "
+                     f"{f('violations_train', '.0f', True)}/{f('violations_eval', '.0f')} | "
+                     f"{f('train_seconds', '.1f', True)} | {f('solution_seconds', '.4f', True)} |")
     return "\n".join(lines)
 
 

@@ -58,8 +58,12 @@ class RestorationGrid:
     """A feeder spec compiled into its own OpenDSS engine (engines cannot be pickled or shared)."""
 
     def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,
-                 verify_feeders: bool = True, coupling: str | None = None, cache_size: int = 1 << 16):
+                 verify_feeders: bool = True, coupling: str | None = None, cache_size: int = 1 << 16,
+                 budget_screen: bool = True):
+        """``cache_size=0`` turns every cache off (each call solves); ``budget_screen=False`` makes
+        every feasibility check a power flow (``within_budget`` always True): both for benchmarks."""
         spec = spec if isinstance(spec, FeederSpec) else load_spec(spec)
+        self.budget_screen = bool(budget_screen)
         self.spec = spec.with_coupling(coupling) if coupling else spec
         folder = ensure_feeder(self.spec.feeder_dir, feeders_root, verify_files=verify_feeders)
         self.dss = opendssdirect.NewContext()
@@ -397,20 +401,36 @@ class RestorationGrid:
     def islands(self, state) -> list[set[int]]:
         return [set(s) for s in self._union_find(state).to_sets()]
 
+    def _island_labels(self, state) -> np.ndarray:
+        """Island label (its smallest section) per section: a small union-find, called per mask entry."""
+        parent = list(range(self.n_sections))
+
+        def find(x: int) -> int:
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        links = [ends for ends, closed in zip(self._breaker_ends, state) if closed] + self._tie_ends
+        for a, b in links:
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+        return np.array([find(x) for x in range(self.n_sections)], dtype=np.int64)
+
     def _energized_islands(self, state) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
-        """Island index per section; per island with a grid-forming DER, its DERs and reference unit
+        """Island label per section; per island with a grid-forming DER, its DERs and reference unit
         (the largest grid-forming one). Islands without one stay dead."""
-        island_of = np.empty(self.n_sections, dtype=np.int64)
-        for k, isl in enumerate(self._union_find(state).to_sets()):
-            island_of[list(isl)] = k
-        der_island = island_of[self.der_section]
+        island_of = self._island_labels(state)
         members, reference = {}, {}
-        for k in dict.fromkeys(der_island.tolist()):
-            ders = [i for i in range(len(self.der_names)) if der_island[i] == k]
-            gfm = [i for i in ders if self._gfm[i]]
+        for i, k in enumerate(island_of[self.der_section].tolist()):
+            members.setdefault(k, []).append(i)
+        for k in list(members):
+            gfm = [i for i in members[k] if self._gfm[i]]
             if gfm:
-                members[k] = ders
                 reference[k] = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
+            else:
+                del members[k]
         return island_of, members, reference
 
     def canonical(self, state) -> tuple[int, ...]:
@@ -432,20 +452,25 @@ class RestorationGrid:
         if self.spec.load_model != "constant_power":
             return False
         island_of, members, _ = self._energized_islands(state)
-        load_island = island_of[self.load_section]
-        tol = 1.0 + self.spec.limits.der_tolerance
-        return any(self.load_rated_kw[load_island == k].sum() > self.der_kw_cap[ders].sum() * tol
-                   for k, ders in members.items())
+        if not members:
+            return False
+        load = np.bincount(island_of[self.load_section], weights=self.load_rated_kw, minlength=self.n_sections)
+        cap = np.bincount(island_of[self.der_section], weights=self.der_kw_cap, minlength=self.n_sections)
+        live = list(members)
+        return bool(np.any(load[live] > cap[live] * (1.0 + self.spec.limits.der_tolerance)))
 
     def within_budget(self, state) -> bool:
-        """``not over_budget(state)``, cached: the necessary condition alone, no power flow."""
-        return self._budget_cached(tuple(int(s) for s in state))
+        """``not over_budget(state)``, cached: the necessary condition alone, no power flow
+        (always True when the grid was built with ``budget_screen=False``)."""
+        return not self.budget_screen or self._budget_cached(tuple(int(s) for s in state))
 
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
         return self._feasible_cached(tuple(int(s) for s in state))
 
     def _feasible(self, state: tuple[int, ...]) -> bool:
+        if not self.budget_screen:
+            return self.evaluate(state).feasible
         return self.within_budget(state) and self.evaluate(state).feasible
 
     # ------------------------------------------------------------------ evaluation

@@ -8,6 +8,7 @@ experiment_name: ieee8500_single_masked
 env:
   horizon: 15
   masked: true
+  mask_check: budget   # masks from the exact budget screen; the repair's joint check runs OpenDSS
   single_agent: true
 train:
   episodes: 2000

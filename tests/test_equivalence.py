@@ -1,0 +1,51 @@
+"""Speed-only changes leave results unchanged: the caches and the fast island bookkeeping."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from marl_restore.grid import RestorationGrid
+
+
+@pytest.mark.parametrize("name", ["ieee123", "ieee8500"])
+def test_budget_screen_matches_an_independent_island_count(name):
+    grid = RestorationGrid(name)
+    rng = np.random.default_rng(2)
+    tol = 1.0 + grid.spec.limits.der_tolerance
+    outcomes = set()
+    for p in (0.2, 0.5, 0.8, 1.0):
+        for _ in range(40):
+            state = tuple(int(x) for x in rng.random(len(grid.breaker_names)) < p)
+            expected = False
+            for island in grid.islands(state):  # networkx union-find, loads and DERs by section
+                ders = [i for i, s in enumerate(grid.der_section) if s in island]
+                if any(grid.der_grid_forming[i] for i in ders):
+                    load = grid.load_rated_kw[np.isin(grid.load_section, list(island))].sum()
+                    expected |= bool(load > grid.der_kw_cap[ders].sum() * tol)
+            assert grid.over_budget(state) == expected, state
+            outcomes.add(expected)
+    assert outcomes == {False, True}
+
+
+def _train(tmp_path, tag, *overrides):
+    run = tmp_path / tag
+    proc = subprocess.run(
+        [sys.executable, "-m", "marl_restore", "+experiment=ieee13_masked", "train.episodes=20", "seed=5",
+         f"hydra.run.dir={run}", f"tracking.uri=sqlite:///{tmp_path}/mlflow.db", "train.progress=false", *overrides],
+        cwd=tmp_path, env={**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")},
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads((run / "results.json").read_text())
+
+
+def test_training_is_the_same_without_any_cache(tmp_path):
+    cached = _train(tmp_path, "cached")
+    uncached = _train(tmp_path, "uncached", "feeder.cache_size=0")
+    for key in ("restored_weighted", "optimality_gap", "violations_train", "selected_episode",
+                "final_policy_weighted", "closed_breakers", "frames"):
+        assert cached[key] == uncached[key], key
+    assert [s["actions"] for s in cached["sequence"]] == [s["actions"] for s in uncached["sequence"]]

@@ -8,7 +8,7 @@ defaults:
   - env: default
   - agent: dqn
 
-task: train          # train | optimum | report | feeder_map | fetch_feeders
+task: train          # train | optimum | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
@@ -26,6 +26,13 @@ train:
   log_every: 25        # episodes per batched MLflow write
   torch_threads: 1
   progress: true
+
+benchmark:            # task=benchmark: the configured set-up against a naive one (no cache, no budget screen,
+                      #   mask_check=power_flow), same seed; env/agent/train settings from the config
+  env_steps: 200       # seeded random env steps, timed with a cold cache, then replayed with a warm one
+  train_episodes: 5    # training episodes (train.py's loop) at the first episode's epsilon (fully random)
+  repeats: 5           # decentralized solutions timed (every step solved fresh); the median is reported
+  max_seconds: 60      # cap per measurement (in practice only the naive one reaches it); steps actually done are reported
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory

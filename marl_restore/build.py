@@ -10,14 +10,11 @@ from .errors import ConfigError
 from .grid import RestorationGrid
 
 
-def make_grid(cfg: DictConfig) -> RestorationGrid:
-    return RestorationGrid(
-        cfg.feeder.spec,
-        feeders_root=cfg.feeders.root,
-        verify_feeders=cfg.feeders.verify,
-        coupling=cfg.feeder.coupling,
-        cache_size=cfg.feeder.cache_size,
-    )
+def make_grid(cfg: DictConfig, **overrides) -> RestorationGrid:
+    """The grid of ``cfg.feeder``; ``overrides``: other ``RestorationGrid`` keywords (the benchmark's)."""
+    kwargs = {"feeders_root": cfg.feeders.root, "verify_feeders": cfg.feeders.verify,
+              "coupling": cfg.feeder.coupling, "cache_size": cfg.feeder.cache_size}
+    return RestorationGrid(cfg.feeder.spec, **{**kwargs, **overrides})
 
 
 ENV_KEYS = ("horizon", "masked", "single_agent", "noop", "penalty", "end_on_violation", "mask_check")
@@ -43,6 +40,11 @@ def env_factory(cfg: DictConfig):
     return functools.partial(_env_from_config, plain)
 
 
-def make_env(cfg: DictConfig):
-    """The restoration env of ``cfg.feeder`` / ``cfg.feeders`` / ``cfg.env``, with its own OpenDSS engine."""
-    return env_factory(cfg)()
+def make_env(cfg: DictConfig, grid: RestorationGrid | None = None):
+    """The restoration env of ``cfg.feeder`` / ``cfg.feeders`` / ``cfg.env``, with its own OpenDSS engine
+    (or on ``grid``, one built with other options)."""
+    if grid is None:
+        return env_factory(cfg)()
+    from .env import RestorationEnv
+
+    return RestorationEnv(grid, **_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True)))

@@ -30,6 +30,12 @@ def _train(cfg: DictConfig) -> dict:
     return train_task(cfg)
 
 
+def _benchmark(cfg: DictConfig) -> dict:
+    from .loops.benchmark import benchmark_task
+
+    return benchmark_task(cfg)
+
+
 def _report(cfg: DictConfig) -> dict:
     from .loops.report import report_task
 
@@ -43,7 +49,7 @@ def _feeder_map(cfg: DictConfig) -> dict:
 
 
 TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report,
-         "feeder_map": _feeder_map}
+         "feeder_map": _feeder_map, "benchmark": _benchmark}
 
 
 def run_task(cfg: DictConfig) -> dict:

@@ -125,3 +125,15 @@ def test_budget_screen_is_exact(grid):
             assert not truth, state  # the screen only ever rules out infeasible states
         assert grid.is_feasible(state) == truth
     assert screened > 50  # and it decides a good share of them without a power flow
+
+
+def test_without_the_budget_screen_every_check_is_a_power_flow():
+    states = list(itertools.product((0, 1), repeat=9))
+    solves = {}
+    for screen in (True, False):
+        grid = RestorationGrid("ieee13", budget_screen=screen)
+        verdicts = [grid.is_feasible(s) for s in states]
+        solves[screen] = grid.solve_cache_info().misses
+        assert verdicts == [grid.evaluate(s).feasible for s in states]
+        assert grid.within_budget((1,) * 9) is not screen  # 3461 kW of load on 2600 kW of DERs
+    assert solves[False] > solves[True]

@@ -206,3 +206,25 @@ def test_failed_run_ends_failed_and_says_so(tmp_path):
     assert "optimality_gap" not in results
     run = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(results["mlflow_run_id"])
     assert run.info.status == "FAILED" and run.data.tags["status"] == "failed"
+
+
+def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
+    proc = run_cli(tmp_path, "task=benchmark", "benchmark.env_steps=20", "benchmark.train_episodes=2",
+                   "benchmark.repeats=1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["task"] == "benchmark" and results["status"] == "complete" and results["feeder"] == "ieee13"
+    fast, naive = results["configurations"]["fast"], results["configurations"]["naive"]
+    assert (fast["cache_size"], fast["budget_screen"]) == (65536, True)
+    assert (naive["cache_size"], naive["budget_screen"], naive["mask_check"]) == (0, False, "power_flow")
+    for row in (fast, naive):
+        assert row["env_cold"]["steps"] == row["env_warm"]["steps"] == 20
+        assert row["env_cold"]["steps_per_s"] > 0 and row["env_warm"]["steps_per_s"] > 0
+        assert row["train"]["episodes"] == 2 and row["train"]["frames_per_s"] > 0 and row["solution_seconds"] > 0
+    assert fast["env_warm"]["solves"] == 0 and naive["env_warm"]["solves"] == naive["env_cold"]["solves"]
+    assert fast["env_cold"]["solves"] < naive["env_cold"]["solves"]
+    assert results["speedup"]["env_cold_steps_per_s"] > 1
+    opt = results["optimum"]
+    assert opt["milp_optimum_weighted"] == opt["enumeration_optimum_weighted"] == pytest.approx(2563.0)
+    assert results["speedup"]["optimum_seconds"] > 0
+    assert "env steps/s, cold cache" in proc.stdout

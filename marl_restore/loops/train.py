@@ -81,28 +81,57 @@ class StopRequest:
             raise KeyboardInterrupt("SIGTERM")
 
 
-def train_task(cfg: DictConfig) -> dict:
-    stop = StopRequest()
-    seed_everything(cfg.seed)
-    torch.set_num_threads(cfg.train.torch_threads)
-    tcfg = cfg.train
+def check_train_config(tcfg: DictConfig) -> None:
     for key in ("episodes", "eval_every", "log_every", "updates_per_episode"):
         if not isinstance(tcfg[key], int) or tcfg[key] < (0 if key == "updates_per_episode" else 1):
             raise ConfigError(f"train.{key}: expected a positive integer, got {tcfg[key]!r}")
-    agent_cfg = DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
-    env = make_env(cfg)
-    grid = env.grid
-    optimum = optimum_from_config(grid, cfg)
+
+
+def agent_config(cfg: DictConfig) -> DQNConfig:
+    return DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
+
+
+def make_learner(env, cfg: DictConfig, episodes: int | None = None):
+    """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
+    a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``)."""
+    tcfg, agent_cfg = cfg.train, agent_config(cfg)
     agents = make_agents(env, agent_cfg)
     repair = env.is_joint_valid if (env.masked and agent_cfg.repair) else None
     selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,
                                   eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
                                   exploration=agent_cfg.exploration)
     policy = TensorDictSequential(*[a.actor for a in agents], selector)
-    horizon = env.horizon
-    collector = Collector(env, policy, frames_per_batch=horizon, total_frames=tcfg.episodes * horizon,
+    episodes = tcfg.episodes if episodes is None else episodes
+    collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
                           auto_register_policy_transforms=False)
     collector.set_seed(cfg.seed)
+    return agents, selector, policy, collector
+
+
+def learn_from(batch, agents, tcfg: DictConfig) -> dict[str, float]:
+    """One collected episode into every agent's buffer, then ``updates_per_episode`` gradient steps
+    per agent once the buffers hold ``warmup_frames``; the last loss per agent (empty before)."""
+    for agent in agents:
+        agent.extend(batch)
+    losses = {}
+    if len(agents[0].buffer) >= tcfg.warmup_frames:
+        for _ in range(tcfg.updates_per_episode):
+            for agent in agents:
+                losses[agent.name] = agent.update()
+    return losses
+
+
+def train_task(cfg: DictConfig) -> dict:
+    stop = StopRequest()
+    seed_everything(cfg.seed)
+    torch.set_num_threads(cfg.train.torch_threads)
+    tcfg = cfg.train
+    check_train_config(tcfg)
+    agent_config(cfg)  # a bad agent key fails before the env and the optimum are built
+    env = make_env(cfg)
+    grid = env.grid
+    optimum = optimum_from_config(grid, cfg)
+    agents, selector, _, collector = make_learner(env, cfg)
 
     out = run_dir()
     name = cfg.experiment_name
@@ -125,14 +154,8 @@ def train_task(cfg: DictConfig) -> dict:
             bar = tqdm(total=tcfg.episodes, desc=name, unit="ep", file=sys.stderr, disable=not tcfg.progress, mininterval=1.0)
             tick = time.perf_counter()
             for episode, batch in enumerate(collector, start=1):
-                for agent in agents:
-                    agent.extend(batch)
+                losses = learn_from(batch, agents, tcfg)
                 frames += batch.numel()
-                losses = {}
-                if len(agents[0].buffer) >= tcfg.warmup_frames:
-                    for _ in range(tcfg.updates_per_episode):
-                        for agent in agents:
-                            losses[agent.name] = agent.update()
                 selector.eps = epsilon(episode, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay)
                 nxt = batch["next"]
                 violations = int(nxt["violation"].sum())

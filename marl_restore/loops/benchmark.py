@@ -1,0 +1,189 @@
+"""``task=benchmark``: the configured set-up ("fast") against a naive one, same seed, one process.
+
+- fast: ``cfg`` as given: the power-flow cache (``feeder.cache_size``), the grid's exact power-budget
+  screen, ``env.mask_check`` as configured.
+- naive: no cache (``cache_size=0``: every lookup solves), no budget screen, ``mask_check=power_flow``
+  (one OpenDSS solve per candidate flip for every mask).
+
+Figures per configuration: env steps/s with a cold and a warm cache (seeded random play, replayed),
+training frames/s (train.py's loop, fully random epsilon), the decentralized solution's seconds
+(every step solved fresh), and once the MILP optimum's seconds against exact enumeration on the
+naive grid when the feeder is small enough. ``speedup`` says how many times faster fast is:
+fast / naive for rates, naive / fast for seconds. ``max_seconds`` caps each measurement.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import step_mdp
+
+from ..build import make_env, make_grid
+from ..errors import ConfigError
+from ..optimum import solve_optimum
+from .evaluate import decentralized_rollout
+from .train import check_train_config, learn_from, make_learner, seed_everything
+
+KEYS = ("env_steps", "train_episodes", "repeats", "max_seconds")
+
+
+def check_benchmark_config(bcfg: DictConfig) -> None:
+    unknown = sorted(set(bcfg) - set(KEYS))
+    if unknown:
+        raise ConfigError(f"benchmark.{unknown[0]}: unknown key (known: {', '.join(KEYS)})")
+    for key in KEYS[:3]:
+        if not isinstance(bcfg[key], int) or isinstance(bcfg[key], bool) or bcfg[key] < 1:
+            raise ConfigError(f"benchmark.{key}: expected a positive integer, got {bcfg[key]!r}")
+    seconds = bcfg.max_seconds
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds > 0:
+        raise ConfigError(f"benchmark.max_seconds: expected a positive number of seconds, got {seconds!r}")
+
+
+def configurations(cfg: DictConfig) -> list[tuple[str, DictConfig, dict]]:
+    """(name, config, extra RestorationGrid keywords) of the two set-ups."""
+    naive = OmegaConf.merge(cfg, {"feeder": {"cache_size": 0}, "env": {"mask_check": "power_flow"}})
+    return [("fast", cfg, {"budget_screen": True}), ("naive", naive, {"budget_screen": False})]
+
+
+def solves(env) -> int:
+    """Power flows through the grid's cache since its last clear (with cache_size=0: every call)."""
+    return env.grid.solve_cache_info().misses
+
+
+def env_steps(env, steps: int, seed: int, max_seconds: float) -> dict:
+    """Seeded random play (``rand_action`` over the masks), reset at done, stopped after max_seconds."""
+    before = solves(env)
+    start = time.perf_counter()
+    env.set_seed(seed)
+    td, done = env.reset(), 0
+    while done < steps and time.perf_counter() - start < max_seconds:
+        td = env.step(env.rand_action(td))
+        done += 1
+        td = env.reset() if td["next", "done"].item() else step_mdp(td)
+    seconds = time.perf_counter() - start
+    return {"steps": done, "seconds": seconds, "steps_per_s": done / seconds, "solves": solves(env) - before}
+
+
+def training(env, cfg: DictConfig, episodes: int, max_seconds: float):
+    """train.py's loop from a cold cache, epsilon held at episode 0's value; stops after the episode
+    that passes max_seconds. Returns the agents and the figures."""
+    seed_everything(cfg.seed)
+    env.cache_clear()
+    agents, _, _, collector = make_learner(env, cfg, episodes)
+    frames = done = updates = 0
+    before, start = solves(env), time.perf_counter()
+    for batch in collector:
+        losses = learn_from(batch, agents, cfg.train)
+        frames, done = frames + batch.numel(), done + 1
+        updates += cfg.train.updates_per_episode if losses else 0
+        if time.perf_counter() - start > max_seconds:
+            break
+    seconds = time.perf_counter() - start
+    collector.shutdown()
+    return agents, {"episodes": done, "frames": frames, "updates_per_agent": updates, "seconds": seconds,
+                    "frames_per_s": frames / seconds, "solves": solves(env) - before}
+
+
+def solution(env, agents, repeats: int) -> dict:
+    """Median seconds of the decentralized solution (every step solved fresh in OpenDSS), its steps
+    and restored weighted load (the same in every repetition: the policy is greedy)."""
+    runs = [decentralized_rollout(env, agents, fresh=True) for _ in range(repeats)]
+    return {"solution_seconds": statistics.median(r["solution_seconds"] for r in runs),
+            "solution_steps": len(runs[0]["sequence"]), "solution_restored_weighted": runs[0]["restored_weighted"]}
+
+
+def optimum_figures(fast_grid, naive_grid, cfg: DictConfig) -> dict:
+    """The MILP (as optimum_from_config runs it, no result cache) and, when the feeder is small
+    enough, exact enumeration on the naive grid."""
+    opt = cfg.optimum
+    start = time.perf_counter()
+    milp = solve_optimum(fast_grid, opt.max_enumeration_states, False, "milp", dict(opt.get("milp") or {}))
+    out = {"milp_seconds": time.perf_counter() - start, "milp_solve_seconds": milp["milp_solve_seconds"],
+           "milp_rounds": milp["milp_rounds"], "milp_optimum_weighted": milp["optimum_weighted"],
+           "enumeration_seconds": None, "enumeration_optimum_weighted": None}
+    if 2 ** len(naive_grid.breaker_names) <= opt.max_enumeration_states:
+        start = time.perf_counter()
+        found = solve_optimum(naive_grid, opt.max_enumeration_states, False, "enumeration")
+        out.update(enumeration_seconds=time.perf_counter() - start,
+                   enumeration_optimum_weighted=found["optimum_weighted"])
+    return out
+
+
+def measure(cfg: DictConfig, grid_kwargs: dict, bcfg: DictConfig):
+    start = time.perf_counter()
+    env = make_env(cfg, make_grid(cfg, **grid_kwargs))
+    row = {"mask_check": env.mask_check, "cache_size": cfg.feeder.cache_size,
+           "budget_screen": env.grid.budget_screen, "build_seconds": time.perf_counter() - start}
+    env.cache_clear()
+    row["env_cold"] = env_steps(env, bcfg.env_steps, cfg.seed, bcfg.max_seconds)
+    row["env_warm"] = env_steps(env, row["env_cold"]["steps"], cfg.seed, bcfg.max_seconds)  # same actions
+    agents, row["train"] = training(env, cfg, bcfg.train_episodes, bcfg.max_seconds)
+    row.update(solution(env, agents, bcfg.repeats))
+    row["solves"] = row["env_cold"]["solves"] + row["env_warm"]["solves"] + row["train"]["solves"]
+    return env, row
+
+
+def ratio(a, b):
+    return a / b if a is not None and b else None
+
+
+def print_table(results: dict) -> None:
+    fast, naive = results["configurations"]["fast"], results["configurations"]["naive"]
+    opt, up = results["optimum"], results["speedup"]
+
+    def line(label, f, n, s="", fmt=""):  # s: the speed-up (None: not measured), "" on detail rows
+        cell = lambda v, spec=fmt: "n/a" if v is None else format(v, spec)  # noqa: E731
+        speedup = s if s == "" else cell(s, ".2f") + "x" * (s is not None)
+        print(f"{label:<34}{cell(f):>14}{cell(n):>14}{speedup:>10}")
+
+    print(f"\nbenchmark {results['feeder']} ({results['experiment_name']}, seed {results['seed']}): "
+          f"{results['n_breakers']} breakers, {results['agents']} agents, {results['cpu_count']} CPUs, "
+          f"torch threads {results['torch_threads']}; mask_check fast={fast['mask_check']} naive={naive['mask_check']}")
+    print(f"{'':<34}{'fast':>14}{'naive':>14}{'speed-up':>10}")
+    for key, label in (("env_cold", "env steps/s, cold cache"), ("env_warm", "env steps/s, warm cache")):
+        line(label, fast[key]["steps_per_s"], naive[key]["steps_per_s"], up[f"{key}_steps_per_s"], ".1f")
+        line("  steps done / solves", f"{fast[key]['steps']}/{fast[key]['solves']}",
+             f"{naive[key]['steps']}/{naive[key]['solves']}")
+    line("training frames/s", fast["train"]["frames_per_s"], naive["train"]["frames_per_s"],
+         up["train_frames_per_s"], ".1f")
+    line("  episodes / seconds / solves", *(f"{t['episodes']}/{t['seconds']:.1f}/{t['solves']}"
+                                           for t in (fast["train"], naive["train"])))
+    line(f"solution s (median of {results['repeats']})", fast["solution_seconds"], naive["solution_seconds"],
+         up["solution_seconds"], ".4f")
+    line("  steps / restored weighted", *(f"{r['solution_steps']}/{r['solution_restored_weighted']:.1f}"
+                                         for r in (fast, naive)))
+    line("optimum s: MILP / enumeration", opt["milp_seconds"], opt["enumeration_seconds"], up["optimum_seconds"], ".2f")
+    print(f"  MILP solve {opt['milp_solve_seconds']:.2f} s in {opt['milp_rounds']} round(s)")
+
+
+def benchmark_task(cfg: DictConfig) -> dict:
+    bcfg = cfg.benchmark
+    check_benchmark_config(bcfg)
+    check_train_config(cfg.train)
+    torch.set_num_threads(cfg.train.torch_threads)
+    envs, rows = {}, {}
+    for name, config, grid_kwargs in configurations(cfg):
+        print(f"benchmark: measuring {name} ...", flush=True)
+        envs[name], rows[name] = measure(config, grid_kwargs, bcfg)
+    fast, naive = rows["fast"], rows["naive"]
+    opt = optimum_figures(envs["fast"].grid, envs["naive"].grid, cfg)
+    results = {
+        "task": "benchmark", "feeder": envs["fast"].grid.spec.name, "experiment_name": cfg.experiment_name,
+        "seed": cfg.seed, "n_breakers": len(envs["fast"].grid.breaker_names), "agents": len(envs["fast"].group_names),
+        "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "repeats": bcfg.repeats,
+        "max_seconds": bcfg.max_seconds, "configurations": rows, "optimum": opt,
+        "speedup": {  # how many times faster fast is
+            "env_cold_steps_per_s": ratio(fast["env_cold"]["steps_per_s"], naive["env_cold"]["steps_per_s"]),
+            "env_warm_steps_per_s": ratio(fast["env_warm"]["steps_per_s"], naive["env_warm"]["steps_per_s"]),
+            "train_frames_per_s": ratio(fast["train"]["frames_per_s"], naive["train"]["frames_per_s"]),
+            "solution_seconds": ratio(naive["solution_seconds"], fast["solution_seconds"]),
+            "optimum_seconds": ratio(opt["enumeration_seconds"], opt["milp_seconds"]),
+        },
+        "status": "complete",
+    }
+    print_table(results)
+    return results

@@ -30,8 +30,8 @@ test-all: $(STAMP)
 ui: $(STAMP)
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db
 
-benchmark: $(STAMP)
-	$(PY) benchmarks/bench_grid.py $(ARGS)
+benchmark: $(STAMP)   # e.g. make benchmark ARGS='+experiment=ieee8500_masked'
+	$(PY) -m marl_restore task=benchmark $(ARGS)
 
 clean:
 	rm -rf outputs multirun mlruns mlflow.db .pytest_cache

@@ -25,6 +25,7 @@ train:
   checkpoint_every: 50
   log_every: 25        # episodes per batched MLflow write
   torch_threads: 1
+  solution_repeats: 5  # solution_seconds: median over this many timings of the decentralized sequence (fresh solves)
   progress: true
 
 benchmark:            # task=benchmark: the configured set-up against a naive one (no cache, no budget screen,

@@ -26,6 +26,7 @@ def action_label(env, group: str, action: int) -> str:
 
 
 @torch.no_grad()
+@torch.inference_mode()
 def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> dict:
     """``fresh=False`` reads cached power flows: for learning curves, not for reported results."""
     grid = env.grid

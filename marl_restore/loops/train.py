@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import random
 import signal
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -82,7 +83,7 @@ class StopRequest:
 
 
 def check_train_config(tcfg: DictConfig) -> None:
-    for key in ("episodes", "eval_every", "log_every", "updates_per_episode"):
+    for key in ("episodes", "eval_every", "log_every", "updates_per_episode", "solution_repeats"):
         if not isinstance(tcfg[key], int) or tcfg[key] < (0 if key == "updates_per_episode" else 1):
             raise ConfigError(f"train.{key}: expected a positive integer, got {tcfg[key]!r}")
 
@@ -205,6 +206,8 @@ def train_task(cfg: DictConfig) -> dict:
             for agent in agents:  # the executed policy: Q-network weights only
                 agent.save_policy(out / "policy" / f"{agent.name}.pt")
             evaluation = decentralized_rollout(env, agents, fresh=True)
+            timings = [evaluation["solution_seconds"]] + [  # the same greedy sequence, timed again
+                decentralized_rollout(env, agents, fresh=True)["solution_seconds"] for _ in range(tcfg.solution_repeats - 1)]
             gap = 1.0 - evaluation["restored_weighted"] / optimum["optimum_weighted"] if optimum["optimum_weighted"] else 0.0
             results.update({
                 "restored_kw": evaluation["restored_kw"],
@@ -219,7 +222,7 @@ def train_task(cfg: DictConfig) -> dict:
                 "final_policy_weighted": final["restored_weighted"],
                 "frames": frames,
                 "train_seconds": train_seconds,
-                "solution_seconds": evaluation["solution_seconds"],
+                "solution_seconds": statistics.median(timings),
                 "closed_breakers": evaluation["closed_breakers"],
                 "sequence": evaluation["sequence"],
                 "status": "complete",

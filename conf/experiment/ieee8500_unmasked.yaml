@@ -1,6 +1,8 @@
 # @package _global_
 # IEEE8500, 10 agents, 77 breakers (one DQN per microgrid), no masking: violations get the penalty M and are rolled back.
-# Paper: 86.96 % of 2400 kW after 2000 episodes (single agent failed). Budgets are the paper's; tuned settings arrive with the performance issue.
+# Paper: 86.96 % of 2400 kW after 2000 episodes (single agent failed). Paper's budget and horizon;
+# ieee8500_masked reached gaps 0.0036 / 0.0049 / 0.0056 (seeds 0-2) to the MILP optimum, no
+# violations, 21-22 min of training each on 2 shared cores (see README).
 defaults:
   - override /feeder: ieee8500
 task: train

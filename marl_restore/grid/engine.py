@@ -469,8 +469,6 @@ class RestorationGrid:
         return self._feasible_cached(tuple(int(s) for s in state))
 
     def _feasible(self, state: tuple[int, ...]) -> bool:
-        if not self.budget_screen:
-            return self.evaluate(state).feasible
         return self.within_budget(state) and self.evaluate(state).feasible
 
     # ------------------------------------------------------------------ evaluation

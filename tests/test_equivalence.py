@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import networkx as nx
 import numpy as np
 import pytest
 
@@ -20,8 +21,13 @@ def test_budget_screen_matches_an_independent_island_count(name):
     for p in (0.2, 0.5, 0.8, 1.0):
         for _ in range(40):
             state = tuple(int(x) for x in rng.random(len(grid.breaker_names)) < p)
+            graph = nx.Graph()  # an independent island count: sections joined by closed breakers and ties
+            graph.add_nodes_from(range(grid.n_sections))
+            graph.add_edges_from([e for e, s in zip(grid.breaker_sections, state) if s] + grid.tie_sections)
+            islands = list(nx.connected_components(graph))
+            assert sorted(map(sorted, islands)) == sorted(map(sorted, grid.islands(state)))
             expected = False
-            for island in grid.islands(state):  # networkx union-find, loads and DERs by section
+            for island in islands:
                 ders = [i for i, s in enumerate(grid.der_section) if s in island]
                 if any(grid.der_grid_forming[i] for i in ders):
                     load = grid.load_rated_kw[np.isin(grid.load_section, list(island))].sum()

@@ -389,17 +389,12 @@ class RestorationGrid:
     def controllable_weighted(self) -> float:
         return float((self.load_rated_kw * self.load_weight).sum())
 
-    def _union_find(self, state) -> UnionFind:
-        uf = UnionFind(range(self.n_sections))
-        for (a, b), closed in zip(self._breaker_ends, state):
-            if closed:
-                uf.union(a, b)
-        for a, b in self._tie_ends:
-            uf.union(a, b)
-        return uf
-
     def islands(self, state) -> list[set[int]]:
-        return [set(s) for s in self._union_find(state).to_sets()]
+        """The sections of each electrical island (closed breakers and the coupling's ties join them)."""
+        groups: dict[int, set[int]] = {}
+        for section, label in enumerate(self._island_labels(state).tolist()):
+            groups.setdefault(label, set()).add(section)
+        return list(groups.values())
 
     def _island_labels(self, state) -> np.ndarray:
         """Island label (its smallest section) per section: a small union-find, called per mask entry."""

@@ -12,14 +12,15 @@
 # Breakers are the feeder's lines where a utility puts reclosers and sectionalizers: the head of
 # every lateral leaving a microgrid core, then backbone sectionalizers that split the heaviest
 # section. Each breaker switches every load in the section behind it. The mg5 core (152-60) joins
-# its two ties, so its three directly connected loads (S52a, S53a, S60a: 100 kW) are behind no
-# breaker and stay de-energized.
+# its two ties, so its three directly connected loads (S52a, S53a, S60a: 100 kW, all on phase a)
+# are behind no breaker: they come on with pv5 at the first step (always on).
 #
 # DERs: one three-phase grid-forming inverter per microgrid on its core, at the bus closest to the
-# microgrid's load (load-weighted line length), sized in proportion to the microgrid's controllable
-# load (2400 kW in total, about 78 % of it) and rated 1.2 kVA per kW for the feeder's reactive
-# demand (load power factor about 0.89). In a networked island the largest unit is the voltage
-# reference and the others share demand in proportion to kW.
+# microgrid's load (load-weighted line length), rated 1.2 kVA per kW for the feeder's reactive
+# demand (load power factor about 0.89); 2400 kW in total. Each unit first covers its core alone
+# (isolated post-outage output and worst-phase current, 25 % headroom: pv5 carries 100 kW on one
+# phase), the rest is shared in proportion to controllable load. In a networked island the largest
+# unit is the voltage reference and the others share demand in proportion to kW.
 #
 # Controls: the line regulators inside the microgrids (reg3 at bus 25, reg4 at bus 160) are locked
 # at neutral tap. Their controls are set for flow from the substation; fed from inverters
@@ -33,7 +34,7 @@
 # marl_restore/grid/partition.py (`--check` tells whether this file is up to date); edit the plan,
 # not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.
 #
-# Restored region: 3190 kW behind Line.l10; 3090 kW behind breakers, 100 kW left on microgrid cores (behind no breaker).
+# Restored region: 3190 kW behind Line.l10; 3090 kW behind breakers, 100 kW on microgrid cores (behind no breaker, always on).
 name: ieee123
 description: IEEE 123-node feeder, five networked microgrids, 26 breakers, 2400 kW DER
 master: 123Bus/IEEE123Master.dss
@@ -51,11 +52,11 @@ limits:
   line_rating: normal
   transformer_rating: normal
 ders:
-  - {name: pv1, bus: "67", phases: 3, kw: 860, kva: 1032, mode: grid_forming}
-  - {name: pv2, bus: "135", phases: 3, kw: 580, kva: 696, mode: grid_forming}
-  - {name: pv3, bus: "18", phases: 3, kw: 360, kva: 432, mode: grid_forming}
-  - {name: pv4, bus: "197", phases: 3, kw: 250, kva: 300, mode: grid_forming}
-  - {name: pv5, bus: "60", phases: 3, kw: 350, kva: 420, mode: grid_forming}
+  - {name: pv1, bus: "67", phases: 3, kw: 720, kva: 864, mode: grid_forming}
+  - {name: pv2, bus: "135", phases: 3, kw: 500, kva: 600, mode: grid_forming}
+  - {name: pv3, bus: "18", phases: 3, kw: 310, kva: 372, mode: grid_forming}
+  - {name: pv4, bus: "197", phases: 3, kw: 220, kva: 264, mode: grid_forming}
+  - {name: pv5, bus: "60", phases: 3, kw: 650, kva: 780, mode: grid_forming}
 microgrids:
   # mg1: 1105 kW behind 10 breakers; core of 4 buses from 160 (0 kW on it), ties Line.sw4, Line.sw5
   - name: mg1

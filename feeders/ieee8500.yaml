@@ -14,14 +14,15 @@
 # lateral of 15 kW or more leaving a core (smaller laterals stay fused, not switched), then
 # sectionalizers splitting the heaviest section until the 77 breakers are placed. Each breaker
 # switches every service transformer (and its customers) in the section behind it. Service
-# transformers hanging directly on a core, and unswitched laterals, are behind no breaker: their
-# cutouts stay open for the restoration (they are not part of the problem) and they stay
-# de-energized.
+# transformers hanging directly on a core, and unswitched laterals, are behind no breaker: they come
+# on with the microgrid's DER at the first step (always on) and draw on its budget.
 #
 # DERs: one three-phase grid-forming PV inverter per microgrid on its core, at the bus closest to
-# its load (load-weighted line length), sized in proportion to the microgrid's controllable load
-# (2400 kW in total) at 1.2 kVA per kW. The largest unit in an island is the voltage reference;
-# the others share demand in proportion to kW.
+# its load (load-weighted line length), at 1.2 kVA per kW, 2400 kW in total. Each unit first covers
+# its core alone (the isolated post-outage output and worst-phase current with 25 % headroom: the
+# split-phase residential cores are far from balanced), the rest is shared in proportion to
+# controllable load. The largest unit in an island is the voltage reference; the others share
+# demand in proportion to kW.
 #
 # Controls: the regulator-2 bank (the only regulator in the zone) is locked at neutral tap (its
 # controls are set for flow from the substation and would run away on reverse power fed from
@@ -36,7 +37,7 @@
 # marl_restore/grid/partition.py (`--check` tells whether this file is up to date); edit the plan,
 # not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.
 #
-# Restored region: 4930 kW behind Line.2002200004991174_sw; 4203 kW behind breakers, 727 kW left on microgrid cores (behind no breaker).
+# Restored region: 4930 kW behind Line.2002200004991174_sw; 4203 kW behind breakers, 727 kW on microgrid cores (behind no breaker, always on).
 name: ieee8500
 description: IEEE 8500-node feeder, ten networked microgrids, 77 breakers, 2400 kW PV
 master: 8500-Node/Master.dss
@@ -53,16 +54,16 @@ limits:
   line_rating: normal
   transformer_rating: emergency
 ders:
-  - {name: pv1, bus: m1047548, phases: 3, kw: 110, kva: 132, mode: grid_forming}
-  - {name: pv2, bus: m1047486, phases: 3, kw: 210, kva: 252, mode: grid_forming}
-  - {name: pv3, bus: m1047688, phases: 3, kw: 100, kva: 120, mode: grid_forming}
-  - {name: pv4, bus: m1026854, phases: 3, kw: 210, kva: 252, mode: grid_forming}
-  - {name: pv5, bus: e182732, phases: 3, kw: 380, kva: 456, mode: grid_forming}
-  - {name: pv6, bus: m1026907, phases: 3, kw: 340, kva: 408, mode: grid_forming}
-  - {name: pv7, bus: l3085398, phases: 3, kw: 310, kva: 372, mode: grid_forming}
-  - {name: pv8, bus: m1069376, phases: 3, kw: 260, kva: 312, mode: grid_forming}
-  - {name: pv9, bus: m1047763, phases: 3, kw: 300, kva: 360, mode: grid_forming}
-  - {name: pv10, bus: l3181545, phases: 3, kw: 180, kva: 216, mode: grid_forming}
+  - {name: pv1, bus: m1047548, phases: 3, kw: 330, kva: 396, mode: grid_forming}
+  - {name: pv2, bus: m1047486, phases: 3, kw: 500, kva: 600, mode: grid_forming}
+  - {name: pv3, bus: m1047688, phases: 3, kw: 220, kva: 264, mode: grid_forming}
+  - {name: pv4, bus: m1026854, phases: 3, kw: 180, kva: 216, mode: grid_forming}
+  - {name: pv5, bus: e182732, phases: 3, kw: 200, kva: 240, mode: grid_forming}
+  - {name: pv6, bus: m1026907, phases: 3, kw: 230, kva: 276, mode: grid_forming}
+  - {name: pv7, bus: l3085398, phases: 3, kw: 200, kva: 240, mode: grid_forming}
+  - {name: pv8, bus: m1069376, phases: 3, kw: 270, kva: 324, mode: grid_forming}
+  - {name: pv9, bus: m1047763, phases: 3, kw: 160, kva: 192, mode: grid_forming}
+  - {name: pv10, bus: l3181545, phases: 3, kw: 110, kva: 132, mode: grid_forming}
 microgrids:
   # mg1: 191 kW behind 7 breakers; core of 43 buses from q16642 (157 kW on it), ties Line.v9111_48332_sw, Line.ln6298585-1, Line.ln5653460-5
   - name: mg1

@@ -13,7 +13,7 @@ from .grid import RestorationGrid
 def make_grid(cfg: DictConfig, **overrides) -> RestorationGrid:
     """The grid of ``cfg.feeder``; ``overrides``: other ``RestorationGrid`` keywords (the benchmark's)."""
     kwargs = {"feeders_root": cfg.feeders.root, "verify_feeders": cfg.feeders.verify,
-              "coupling": cfg.feeder.coupling, "cache_size": cfg.feeder.cache_size}
+              "coupling": cfg.feeder.coupling, "der_rating": cfg.feeder.der_rating, "cache_size": cfg.feeder.cache_size}
     return RestorationGrid(cfg.feeder.spec, **{**kwargs, **overrides})
 
 

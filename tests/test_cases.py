@@ -53,8 +53,17 @@ def test_partition_keeps_ties_on_cores_and_ders_sized_to_load(name):
         for tie in mg.ties:  # a tie's ends on this side are in the core
             u, v = case.topo.edge_of(tie)
             assert {u, v} & mg.buses <= mg.core
-    share = [mg.der_kw / mg.controllable_kw for mg in case.microgrids]
-    assert max(share) - min(share) < 0.05  # DER kW in proportion to controllable load
+    # Each unit carries its core alone (isolated, every breaker open) with the plan's headroom ...
+    alone = RestorationGrid(name, coupling="isolated").reset()
+    assert alone.feasible
+    assert max(alone.der_phase_loading) <= 1 / case.plan.core_headroom + 1e-6
+    assert all(kw <= mg.der_kw / case.plan.core_headroom + 1e-6 for kw, mg in zip(alone.der_kw, case.microgrids))
+    # ... and the kW beyond that floor follow controllable load (one der_step_kw of rounding).
+    floors = np.array([max(kw, loading * mg.der_kw) * case.plan.core_headroom
+                       for kw, loading, mg in zip(alone.der_kw, alone.der_phase_loading, case.microgrids)])
+    spare = np.array([mg.der_kw for mg in case.microgrids]) - floors
+    ctrl = np.array([mg.controllable_kw for mg in case.microgrids])
+    assert np.abs(spare - spare.sum() * ctrl / ctrl.sum()).max() < 2 * case.plan.der_step_kw
 
 
 def test_coupling_modes_fix_the_islands(name, grids):
@@ -69,13 +78,30 @@ def test_coupling_modes_fix_the_islands(name, grids):
 
 def test_post_outage_and_overload_in_both_modes(name, grids):
     for grid in grids.values():
-        off = grid.evaluate(grid.post_outage_state)
-        assert off.feasible and off.restored_weighted == 0.0 and off.energized_loads == ()
+        off = grid.evaluate(grid.post_outage_state)  # only the microgrid cores are on
+        core = set(np.asarray(grid.load_names)[grid.load_always_on])
+        assert off.feasible and set(off.energized_loads) == core
+        assert off.restored_rated_kw == pytest.approx(grid.always_on_kw) and grid.always_on_kw > 0
         assert 0.97 < off.v_min <= off.v_max < 1.03
         on = grid.evaluate((1,) * len(grid.breaker_names))  # more load than DER: capacity trips
         assert on.converged and not on.feasible
         assert any(v.startswith("der_kw:") for v in on.violations)
-        assert on.restored_rated_kw == pytest.approx(grid.controllable_kw)
+        assert on.restored_rated_kw == pytest.approx(grid.controllable_kw + grid.always_on_kw)
+
+
+def test_core_loads_are_served_and_counted():
+    grid = RestorationGrid("ieee123")
+    result = grid.evaluate_fresh(grid.post_outage_state)
+    core = {"s52a", "s53a", "s60a"}  # the mg5 core, behind no breaker (100 kW)
+    assert set(np.asarray(grid.load_names)[grid.load_always_on]) == core
+    assert grid.always_on_kw == pytest.approx(100.0) and result.restored_rated_kw == pytest.approx(100.0)
+    served = 0.0
+    for name in core:  # read from OpenDSS: each draws its rated power
+        grid.dss.Circuit.SetActiveElement(f"load.{name}")
+        served += sum(grid.dss.CktElement.Powers()[0::2])
+    assert served == pytest.approx(100.0, rel=1e-6)
+    assert sum(result.der_kw) == pytest.approx(100.0 + result.losses_kw, rel=1e-6)
+    assert not grid.over_budget(grid.post_outage_state)
 
 
 def test_one_breaker_energizes_exactly_its_section(name, grids):
@@ -85,7 +111,8 @@ def test_one_breaker_energizes_exactly_its_section(name, grids):
     state = [0] * len(grid.breaker_names)
     state[grid.microgrid_breakers[0][0]] = 1
     result = grid.evaluate(state)
-    assert set(result.energized_loads) == set(grid.breaker_loads[grid.microgrid_breakers[0][0]])
+    added = set(result.energized_loads) - set(grid.evaluate(grid.post_outage_state).energized_loads)
+    assert added == set(grid.breaker_loads[grid.microgrid_breakers[0][0]])
     assert result.feasible and result.restored_weighted > 0
     assert spec.breakers[0].line  # line breakers: loads come from the section behind the line
 

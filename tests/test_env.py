@@ -75,8 +75,8 @@ def test_groups_keys_and_sizes(envs):
 
 def test_masks_are_single_action_feasibility(envs, reference):
     env = envs[False, True]
-    # A state where closing cb634 (mg1 action 4) alone overloads the DERs.
-    state = (0, 0, 0, 0, 0, 1, 1, 1, 1)
+    # A feasible state where closing cb634 (mg1 action 4) alone overloads pv1's phase current.
+    state = (0, 0, 0, 0, 0, 1, 1, 1, 0)
     masks = env.action_masks(state)
     assert not masks["mg1"][4] and masks["mg1"][-1]  # the no-op is always valid
     for group, breakers in env.group_breakers.items():
@@ -145,15 +145,15 @@ def test_masked_random_play_never_leaves_the_feasible_set(envs, reference, data,
 
 def test_unmasked_violations_are_penalized_counted_and_rolled_back():
     env = RestorationEnv("ieee13", masked=False, single_agent=True, penalty=-2.5, horizon=20)
-    # Closing cb646..cb671 in order stays feasible (2448 kW); cb692 then overloads the 2600 kW of PV.
-    steps = [{"central": a} for a in (0, 2, 4, 6, 8, 10, 12)] + [{"central": 14}] * 2 + [{"central": 1}]
+    # Closing cb646..cb652 in order stays feasible (1298 kW); cb671 then overloads pv1's phase current.
+    steps = [{"central": a} for a in (0, 2, 4, 6, 8, 10)] + [{"central": 12}] * 2 + [{"central": 1}]
     out = play(env, steps)
-    assert [o["violation"] for o in out] == [False] * 7 + [True, True, False]
-    assert [o["count"] for o in out] == [0] * 7 + [1, 2, 2]
-    closed7 = [1] * 7 + [0, 0]
-    assert out[6]["state"] == out[7]["state"] == out[8]["state"] == closed7
-    assert out[7]["reward"] == out[8]["reward"] == -2.5
-    assert out[9]["state"] == [0] + [1] * 6 + [0, 0] and out[9]["reward"] > 0
+    assert [o["violation"] for o in out] == [False] * 6 + [True, True, False]
+    assert [o["count"] for o in out] == [0] * 6 + [1, 2, 2]
+    closed6 = [1] * 6 + [0, 0, 0]
+    assert out[5]["state"] == out[6]["state"] == out[7]["state"] == closed6
+    assert out[6]["reward"] == out[7]["reward"] == -2.5
+    assert out[8]["state"] == [0] + [1] * 5 + [0, 0, 0] and out[8]["reward"] > 0
     assert env.reset()["violation_count"].item() == 0
 
 
@@ -166,24 +166,20 @@ def test_end_on_violation_terminates():
         if td["next", "done"].item():
             break
         td = step_mdp(td)
-    assert a == 14 and td["next", "terminated"].item() and td["next", "violation"].item()
-    assert td["next", "breaker_state"].tolist() == [1] * 7 + [0, 0]  # rolled back, not left violating
+    assert a == 12 and td["next", "terminated"].item() and td["next", "violation"].item()
+    assert td["next", "breaker_state"].tolist() == [1] * 6 + [0, 0, 0]  # rolled back, not left violating
 
 
 def test_masked_env_rolls_back_a_jointly_invalid_action(envs):
     env = envs[False, False]
-    # mg1 closes cb646 cb645 cb634, mg2 cb611 cb652 cb671 (2248 kW); then cb670 + cb692 exceed 2600 kW.
+    # From the post-outage state mg1 may close cb634 and mg2 cb675, but not both: pv1's phase current.
     td = env.reset()
-    for i in range(3):
-        td.update({g: {"action": torch.tensor(CLOSE[i])} for g in env.group_names})
-        td = step_mdp(env.step(td))
     before = td["breaker_state"].tolist()
-    assert before == [1, 1, 1, 0, 1, 1, 1, 0, 0]
     masks = {g: td[g, "action_mask"] for g in env.group_names}
-    assert masks["mg1"][CLOSE[3]] and masks["mg2"][CLOSE[3]]  # each valid alone ...
-    joint = {"mg1": CLOSE[3], "mg2": CLOSE[3]}
+    assert masks["mg1"][CLOSE[2]] and masks["mg2"][CLOSE[4]]  # each valid alone ...
+    joint = {"mg1": CLOSE[2], "mg2": CLOSE[4]}
     assert not env.is_joint_valid(joint)  # ... but not together
-    assert env.is_joint_valid({"mg1": CLOSE[3], "mg2": 1})
+    assert env.is_joint_valid({"mg1": CLOSE[2], "mg2": 1})
     td.update({g: {"action": torch.tensor(a)} for g, a in joint.items()})
     nxt = env.step(td)["next"]
     assert nxt["violation"].item() and nxt["violation_count"].item() == 1

@@ -14,6 +14,12 @@ PAPER_STATE = (0, 1, 1, 0, 0, 0, 1, 0, 1)  # loads 645, 634, 671, 675: the paper
 
 @pytest.fixture(scope="module")
 def grid():
+    """The paper's DER model (three-phase kVA only), where its 2563 kW state is feasible."""
+    return RestorationGrid("ieee13", der_rating="total")
+
+
+@pytest.fixture(scope="module")
+def per_phase():
     return RestorationGrid("ieee13")
 
 
@@ -63,6 +69,36 @@ def test_feasible_state_matches_direct_opendss_readings(grid):
     assert np.ptp(fractions) < 1e-4
 
 
+def test_one_phase_over_its_rating_is_infeasible_per_phase(grid, per_phase):
+    total = grid.evaluate_fresh(PAPER_STATE)
+    result = per_phase.evaluate_fresh(PAPER_STATE)
+    assert total.feasible and not result.feasible and result.violations == ("der_phase:pv1",)
+    # Read straight from OpenDSS: pv1 (the island's reference source) is within its total kVA, but
+    # one phase current exceeds its rated current (kVA / 3 at nominal voltage).
+    assert math.hypot(result.der_kw[0], result.der_kvar[0]) < 1200.0
+    dss = per_phase.dss
+    dss.Circuit.SetActiveBus("632")
+    rated = 1200.0 / 3 / dss.Bus.kVBase()
+    dss.Circuit.SetActiveElement("vsource.pv1_gfm")
+    amps = dss.CktElement.CurrentsMagAng()[0:6:2]
+    assert max(amps) > 1.25 * rated and min(amps) < rated
+    assert result.der_phase_loading[0] == pytest.approx(max(amps) / rated)
+    named = per_phase.explain(PAPER_STATE)
+    assert {(v["limit"], v["der"]) for v in named} == {("der_phase:pv1", "pv1")}
+    assert all(v["value"] > v["limit_value"] for v in named)
+    assert per_phase.explain(per_phase.post_outage_state) == []
+
+
+def test_explain_names_elements_and_sections(grid):
+    state = (1,) * 9
+    named = grid.explain(state)
+    kinds = {v["limit"] for v in named}
+    assert set(grid.evaluate(state).violations) == kinds
+    for v in named:
+        if v["element"] is not None:
+            assert v["section"] >= 0 and v["value"] is not None
+
+
 def test_cache_returns_the_fresh_result(grid):
     grid.cache_clear()
     first = grid.evaluate(PAPER_STATE)
@@ -88,13 +124,15 @@ def test_reset_restores_the_post_outage_state(grid):
         assert grid.dss.CktElement.IsOpen(1, 0)
 
 
-@pytest.mark.parametrize("coupling, weighted", [("networked", 2563.0), ("isolated", 2320.0)])
-def test_enumeration_agrees_with_an_independent_check(coupling, weighted):
-    found = enumerate_optimum(RestorationGrid("ieee13", coupling=coupling))
+@pytest.mark.parametrize("der_rating, coupling, weighted", [
+    ("total", "networked", 2563.0), ("total", "isolated", 2320.0),
+    ("per_phase", "networked", 2418.0), ("per_phase", "isolated", 2078.0)])
+def test_enumeration_agrees_with_an_independent_check(der_rating, coupling, weighted):
+    found = enumerate_optimum(RestorationGrid("ieee13", coupling=coupling, der_rating=der_rating))
     best = found["best"]
     assert best.feasible and best.restored_weighted == pytest.approx(weighted)
     # Independent check: a fresh engine, no cache, every state with more load is infeasible.
-    check = RestorationGrid("ieee13", coupling=coupling, cache_size=0)
+    check = RestorationGrid("ieee13", coupling=coupling, der_rating=der_rating, cache_size=0)
     assert check.evaluate(best.state).feasible
     rated = dict(zip(check.load_names, check.load_rated_kw))
     per_breaker = [sum(rated[n] for n in loads) for loads in check.breaker_loads]
@@ -117,7 +155,7 @@ def test_isolated_mode_splits_the_feeder(grid):
 
 def test_budget_screen_is_exact(grid):
     screened = 0
-    check = RestorationGrid("ieee13", cache_size=0)
+    check = RestorationGrid("ieee13", der_rating="total", cache_size=0)
     for state in itertools.product((0, 1), repeat=9):
         truth = check.evaluate(state).feasible
         if grid.over_budget(state):

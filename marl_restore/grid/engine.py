@@ -6,7 +6,12 @@ Islanded model (see ``feeders/*.yaml`` for the choices per case):
   ``Vsource`` behind an ideal switch); every other DER in the island is a PQ ``Generator``
   that takes its kW-rating share of the island's demand (droop-equivalent sharing), found by a
   short fixed-point iteration on the reference unit's output.
-- Islands without a grid-forming DER stay dead. Loads behind no breaker stay de-energized.
+- Islands without a grid-forming DER stay dead. Loads on a microgrid core (no breaker between them
+  and a grid-forming DER) are energized from the first step: always on, drawing on the DER budget.
+  Loads no DER can reach in any breaker state are disabled (outside the restoration).
+- DER limits: kW, and either every phase current within the rated current (``der_rating:
+  per_phase``, kVA / phases at nominal voltage, as an inverter's current limit trips) or the
+  three-phase kVA alone (``total``).
 - Regulator taps and capacitor controls are held static (``controlmode=off``) so a breaker state
   fully determines the power flow, which is what makes the per-state cache exact.
 """
@@ -47,6 +52,7 @@ class GridResult:
     losses_kw: float
     der_kw: tuple[float, ...]  # per DER, spec order
     der_kvar: tuple[float, ...]
+    der_phase_loading: tuple[float, ...]  # per DER: largest phase current over the rated phase current
     v_min: float  # over energized nodes, pu
     v_max: float
     max_line_loading: float  # percent of the rating the limits use
@@ -54,17 +60,26 @@ class GridResult:
     energized_loads: tuple[str, ...]
 
 
+def _violation(limit: str, *, element: str | None = None, der: str | None = None, phase: int | None = None,
+               value: float | None = None, limit_value: float | None = None, section: int | None = None) -> dict:
+    plain = (lambda x: None if x is None else x.item() if hasattr(x, "item") else x)
+    return {"limit": limit, "element": element, "der": der, "phase": plain(phase), "value": plain(value),
+            "limit_value": plain(limit_value), "section": plain(section)}
+
+
 class RestorationGrid:
     """A feeder spec compiled into its own OpenDSS engine (engines cannot be pickled or shared)."""
 
     def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,
-                 verify_feeders: bool = True, coupling: str | None = None, cache_size: int = 1 << 16,
-                 budget_screen: bool = True):
-        """``cache_size=0`` turns every cache off (each call solves); ``budget_screen=False`` makes
-        every feasibility check a power flow (``within_budget`` always True): both for benchmarks."""
+                 verify_feeders: bool = True, coupling: str | None = None, der_rating: str | None = None,
+                 cache_size: int = 1 << 16, budget_screen: bool = True):
+        """``coupling``, ``der_rating``: override the spec's (None keeps it). ``cache_size=0`` turns every
+        cache off (each call solves); ``budget_screen=False`` makes every feasibility check a power flow
+        (``within_budget`` always True): both for benchmarks."""
         spec = spec if isinstance(spec, FeederSpec) else load_spec(spec)
         self.budget_screen = bool(budget_screen)
-        self.spec = spec.with_coupling(coupling) if coupling else spec
+        spec = spec.with_coupling(coupling) if coupling else spec
+        self.spec = spec.with_der_rating(der_rating) if der_rating else spec
         folder = ensure_feeder(self.spec.feeder_dir, feeders_root, verify_files=verify_feeders)
         self.dss = opendssdirect.NewContext()
         self._compile(folder.parent / self.spec.master)
@@ -81,7 +96,6 @@ class RestorationGrid:
         self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._evaluate)
         self._feasible_cached = functools.lru_cache(maxsize=cache_size)(self._feasible)
         self._budget_cached = functools.lru_cache(maxsize=cache_size)(lambda s: not self.over_budget(s))
-        self.post_outage_state = (0,) * len(self.breaker_names)
         self.reset()
 
     # ------------------------------------------------------------------ build
@@ -145,6 +159,7 @@ class RestorationGrid:
 
         # Breakers: an existing line, or a new ideal switch between the loads' bus and the loads.
         self.breaker_names = [b.name for b in spec.breakers]
+        self.post_outage_state = (0,) * len(self.breaker_names)
         self._breaker_elements = []
         for b in spec.breakers:
             if b.line:
@@ -172,16 +187,19 @@ class RestorationGrid:
 
         # DERs: every unit is a PQ generator; grid-forming units also get a Vsource behind a switch.
         self.der_names = [d.name for d in spec.ders]
+        rated_amps, der_nodes = [], []
         for d in spec.ders:
             bus = d.bus.split(".")[0]
             dss.Circuit.SetActiveBus(bus)
             kv_ln = dss.Bus.kVBase()
+            rated_amps.append(d.kva / d.phases / kv_ln if kv_ln > 0 else math.inf)
             avail = [n for n in dss.Bus.Nodes() if n > 0]
             nodes = [int(n) for n in d.bus.split(".")[1:]] or sorted(avail)[:d.phases]
             if len(nodes) < d.phases or not set(nodes) <= set(avail):
                 raise self._error(f"ders.{d.name}.phases", f"bus '{bus}' has nodes {sorted(avail)}, "
                                   f"not {d.phases} phases")
             ph = ".".join(map(str, nodes))
+            der_nodes.append(nodes[:d.phases])
             kv = kv_ln * math.sqrt(3) if d.phases > 1 else kv_ln
             self._cmd(f"new generator.{d.name} bus1={bus}.{ph} phases={d.phases} kv={kv:.6f} kw=0 kvar=0 "
                       "model=1 vminpu=0.5 vmaxpu=1.5")
@@ -206,6 +224,8 @@ class RestorationGrid:
             if d.mode == "grid_forming":
                 self._cmd(f"open line.{d.name}_gfm term=1")
 
+        self.der_rated_amps = np.array(rated_amps)  # per phase, at nominal voltage
+        self.der_nodes = der_nodes  # the bus nodes (phases) each DER connects to
         self._build_sections()
 
     def _set_controls(self) -> None:
@@ -264,41 +284,6 @@ class RestorationGrid:
         all_tie_ends = [ends(e) for e in spec.ties]
         self._tie_ends = all_tie_ends if spec.coupling == "networked" else []
 
-        # Loads: explicit per breaker, or every load in the section behind a line breaker (bus2 side).
-        load_bus = {}
-        for name in dss.Loads.AllNames():
-            dss.Circuit.SetActiveElement(f"load.{name}")
-            load_bus[name] = dss.CktElement.BusNames()[0].split(".")[0].lower()
-        ratings = {ld.name: ld for b in spec.breakers for ld in b.loads}
-        self.breaker_loads: list[list[str]] = []
-        for b, (_, behind) in zip(spec.breakers, self._breaker_ends):
-            names = [ld.name for ld in b.loads] or sorted(n for n, bus in load_bus.items() if section_of[bus] == behind)
-            self.breaker_loads.append(names)
-        controlled = [n for names in self.breaker_loads for n in names]
-        if len(set(controlled)) != len(controlled):
-            dup = sorted({n for n in controlled if controlled.count(n) > 1})[0]
-            raise self._error("breakers", f"load '{dup}' sits behind more than one breaker")
-        self.load_names = controlled
-        self.load_section = np.array([section_of[load_bus[n]] for n in controlled], dtype=np.int64)
-        rated, weight, kvar = [], [], []
-        for n in controlled:
-            dss.Loads.Name(n)
-            rated.append(dss.Loads.kW())
-            kvar.append(dss.Loads.kvar())
-            weight.append(ratings[n].weight if n in ratings else next(
-                (ld.weight for b in spec.breakers for ld in b.loads if ld.name == n), 1.0))
-        self.load_rated_kw = np.array(rated)
-        self.load_rated_kvar = np.array(kvar)
-        self.load_weight = np.array(weight)
-        for name in set(load_bus) - set(controlled):
-            self._cmd(f"load.{name}.enabled=false")
-        if spec.load_model == "constant_power":
-            # Rated power down to 0.5 pu (OpenDSS's default switches to constant Z below 0.95 pu), so
-            # within any voltage band a feasible state draws exactly its rated load.
-            for name in controlled:
-                self._cmd(f"load.{name}.model=1")
-                self._cmd(f"load.{name}.vminpu=0.5")
-
         # DERs
         self.der_section = [section_of[d.bus.split(".")[0]] for d in spec.ders]
         self.der_kw_cap = np.array([d.kw for d in spec.ders])
@@ -309,7 +294,9 @@ class RestorationGrid:
             dss.Circuit.SetActiveBus(bus)
             if dss.Bus.Coorddefined():
                 self.bus_coords[bus.lower()] = (dss.Bus.X(), dss.Bus.Y())
-        self._disable_dead_sections(self._breaker_ends + all_tie_ends)
+        live = self._live_sections(self._breaker_ends + all_tie_ends)
+        self._disable_dead_sections(live)
+        self._build_loads(section_of)
 
         # Vectorised reads: node -> section, PD element kinds.
         gfm_buses = {f"{d.name}_gfm" for d in spec.ders}
@@ -317,7 +304,10 @@ class RestorationGrid:
         nodes = dss.Circuit.AllNodeNames()
         self._node_section = np.array([
             -1 if n.split(".")[0] in gfm_buses else section_of.get(n.split(".")[0], -1) for n in nodes])
+        self._node_names = [n.lower() for n in nodes]
         pd_names = [n.lower() for n in dss.PDElements.AllNames()]
+        self._pd_names = pd_names
+        self._pd_section = np.array([self._element_section(n) for n in pd_names], dtype=np.int64)
         ideal = set(self._breaker_elements) - {f"line.{b.line.removeprefix('line.')}" for b in spec.breakers if b.line}
         ideal |= gfm_lines
         self._line_mask = np.array([n.startswith("line.") and n not in ideal for n in pd_names])
@@ -334,18 +324,68 @@ class RestorationGrid:
         self.microgrid_names = [mg.name for mg in spec.microgrids]
         self.microgrid_breakers = [[index[b.name] for b in mg.breakers] for mg in spec.microgrids]
 
-    def _disable_dead_sections(self, links: list[tuple[int, int]]) -> None:
+    def _element_section(self, element: str) -> int:
+        """Section of an element's first terminal (-1 outside every section)."""
+        self.dss.Circuit.SetActiveElement(element)
+        return self.section_of.get(self.dss.CktElement.BusNames()[0].split(".")[0].lower(), -1)
+
+    def _build_loads(self, section_of: dict[str, int]) -> None:
+        """The restoration's loads: every load behind a breaker (explicit, or every load in the section
+        behind a line breaker, bus2 side) and every load on a microgrid core (energized with every
+        breaker open: always on). Loads no DER can reach are disabled."""
+        dss, spec = self.dss, self.spec
+        load_bus = {}
+        for name in dss.Loads.AllNames():
+            dss.Circuit.SetActiveElement(f"load.{name}")
+            load_bus[name] = dss.CktElement.BusNames()[0].split(".")[0].lower()
+        weights = {}
+        self.breaker_loads: list[list[str]] = []
+        for b, (_, behind) in zip(spec.breakers, self._breaker_ends):
+            names = [ld.name for ld in b.loads] or sorted(n for n, bus in load_bus.items() if section_of[bus] == behind)
+            self.breaker_loads.append(names)
+            weights.update({n: b.weight for n in names}, **{ld.name: ld.weight for ld in b.loads})
+        controlled = [n for names in self.breaker_loads for n in names]
+        if len(set(controlled)) != len(controlled):
+            dup = sorted({n for n in controlled if controlled.count(n) > 1})[0]
+            raise self._error("breakers", f"load '{dup}' sits behind more than one breaker")
+        island_of, members, _ = self._energized_islands(self.post_outage_state)
+        core = set(np.flatnonzero(np.isin(island_of, list(members))).tolist())
+        always_on = sorted(n for n, bus in load_bus.items() if section_of[bus] in core and n not in set(controlled))
+        self.load_names = controlled + always_on
+        self.load_always_on = np.array([False] * len(controlled) + [True] * len(always_on))
+        self.load_section = np.array([section_of[load_bus[n]] for n in self.load_names], dtype=np.int64)
+        rated, kvar = [], []
+        for n in self.load_names:
+            dss.Loads.Name(n)
+            rated.append(dss.Loads.kW())
+            kvar.append(dss.Loads.kvar())
+        self.load_rated_kw = np.array(rated)
+        self.load_rated_kvar = np.array(kvar)
+        self.load_weight = np.array([weights.get(n, 1.0) for n in self.load_names])
+        for name in set(load_bus) - set(self.load_names):
+            self._cmd(f"load.{name}.enabled=false")
+        if spec.load_model == "constant_power":
+            # Rated power down to 0.5 pu (OpenDSS's default switches to constant Z below 0.95 pu), so
+            # within any voltage band a feasible state draws exactly its rated load.
+            for name in self.load_names:
+                self._cmd(f"load.{name}.model=1")
+                self._cmd(f"load.{name}.vminpu=0.5")
+
+    def _live_sections(self, links: list[tuple[int, int]]) -> set[int]:
+        """Sections some DER can reach in some breaker and tie state."""
+        uf = UnionFind(range(self.n_sections))
+        for a, b in links:
+            uf.union(a, b)
+        live_roots = {uf[s] for s in self.der_section}
+        return {s for s in range(self.n_sections) if uf[s] in live_roots}
+
+    def _disable_dead_sections(self, live: set[int]) -> None:
         """Take out of the solve every element no DER can ever reach (any breaker or tie state).
 
         Such parts only ever carry zero voltage; on IEEE8500 they are half the nodes, and the
         solve time after a breaker operation scales with the node count.
         """
         dss = self.dss
-        uf = UnionFind(range(self.n_sections))
-        for a, b in links:
-            uf.union(a, b)
-        live_roots = {uf[s] for s in self.der_section}
-        live = {s for s in range(self.n_sections) if uf[s] in live_roots}
         dead = []
         for name in dss.Circuit.AllElementNames():
             if name.lower().startswith(("vsource.", "load.")):
@@ -383,11 +423,17 @@ class RestorationGrid:
 
     @property
     def controllable_kw(self) -> float:
-        return float(self.load_rated_kw.sum())
+        """Rated kW behind breakers (the paper's sum of P_ij)."""
+        return float(self.load_rated_kw[~self.load_always_on].sum())
 
     @property
     def controllable_weighted(self) -> float:
-        return float((self.load_rated_kw * self.load_weight).sum())
+        return float((self.load_rated_kw * self.load_weight)[~self.load_always_on].sum())
+
+    @property
+    def always_on_kw(self) -> float:
+        """Rated kW on microgrid cores: energized from the first step, behind no breaker."""
+        return float(self.load_rated_kw[self.load_always_on].sum())
 
     def islands(self, state) -> list[set[int]]:
         """The sections of each electrical island (closed breakers and the coupling's ties join them)."""
@@ -480,6 +526,47 @@ class RestorationGrid:
     def evaluate_fresh(self, state) -> GridResult:
         return self._solve(tuple(int(s) for s in state))
 
+    def explain(self, state) -> list[dict]:
+        """Every violated limit of ``state``, named, from a fresh solve: dicts with ``limit`` (a kind as
+        in ``GridResult.violations``), ``element`` (node, line or transformer), ``der``, ``phase``,
+        ``value``, ``limit_value`` and ``section``; empty when the state is feasible."""
+        state = tuple(int(s) for s in state)
+        result = self.evaluate_fresh(state)  # the engine now holds this state's solution
+        if not result.converged:
+            return [_violation("convergence")]
+        dss, lim = self.dss, self.spec.limits
+        island_of, members, reference = self._energized_islands(state)
+        energized = np.isin(self._node_section, np.flatnonzero(np.isin(island_of, list(members))))
+        vmag = np.asarray(dss.Circuit.AllBusMagPu())
+        out = []
+        for kind, bad, bound in (("voltage_low", vmag < lim.voltage_pu[0], lim.voltage_pu[0]),
+                                 ("voltage_high", vmag > lim.voltage_pu[1], lim.voltage_pu[1])):
+            out += [_violation(kind, element=self._node_names[n], value=vmag[n], limit_value=bound,
+                               section=self._node_section[n]) for n in np.flatnonzero(energized & bad)]
+        pct = self._loading_pct()
+        for n in np.flatnonzero(pct > 100.0):
+            kind = "line_rating" if self._line_mask[n] else "transformer_rating"
+            out.append(_violation(kind, element=self._pd_names[n], value=pct[n], limit_value=100.0,
+                                  section=self._pd_section[n]))
+        tol = 1.0 + lim.der_tolerance
+        refs = set(reference.values())
+        for i, name in enumerate(self.der_names):
+            section = self.der_section[i]
+            if result.der_kw[i] > self.der_kw_cap[i] * tol:
+                out.append(_violation(f"der_kw:{name}", der=name, value=result.der_kw[i],
+                                      limit_value=self.der_kw_cap[i], section=section))
+            kva = math.hypot(result.der_kw[i], result.der_kvar[i])
+            if lim.der_rating == "total" and kva > self.der_kva_cap[i] * tol:
+                out.append(_violation(f"der_kva:{name}", der=name, value=kva, limit_value=self.der_kva_cap[i],
+                                      section=section))
+            if lim.der_rating == "per_phase":
+                dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
+                amps = dss.CktElement.CurrentsMagAng()[0:2 * len(self.der_nodes[i]):2]
+                out += [_violation(f"der_phase:{name}", der=name, phase=phase, value=a,
+                                   limit_value=self.der_rated_amps[i], section=section)
+                        for phase, a in zip(self.der_nodes[i], amps) if a > self.der_rated_amps[i] * tol]
+        return out
+
     def cache_info(self):
         """Hits and misses of ``evaluate`` per breaker state (``solve_cache_info``: actual solves)."""
         return self._evaluate_cached.cache_info()
@@ -560,7 +647,7 @@ class RestorationGrid:
                 p_target[ders], q_target[ders] = p_want, q_want
             if done:
                 break
-        return self._read(state, converged, load_on, energized_sections, p_out, q_out)
+        return self._read(state, converged, load_on, energized_sections, p_out, q_out, reference)
 
     def _shares(self, ders: list[int]) -> np.ndarray:
         """Each unit's share of its island's output: its kW rating over the island's (equal if all 0)."""
@@ -578,7 +665,28 @@ class RestorationGrid:
             p[i], q[i] = -powers[0::2].sum(), -powers[1::2].sum()
         return p, q
 
-    def _read(self, state, converged, load_on, energized_sections, p_out, q_out) -> GridResult:
+    def _der_phase_loading(self, reference: dict[int, int]) -> np.ndarray:
+        """Per DER: its largest phase current over its rated phase current (terminal 1, this solve)."""
+        dss = self.dss
+        refs = set(reference.values())
+        amps = np.zeros(len(self.der_names))
+        for i, name in enumerate(self.der_names):
+            dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
+            n = dss.CktElement.NumConductors()
+            amps[i] = max(dss.CktElement.CurrentsMagAng()[0:2 * n:2])
+        return amps / self.der_rated_amps
+
+    def _loading_pct(self) -> np.ndarray:
+        """Per PD element: percent of the rating the limits use (0 where a limit does not apply)."""
+        lim = self.spec.limits
+        pct_norm = np.asarray(self.dss.PDElements.AllPctNorm(False))
+        out = np.zeros_like(pct_norm)
+        for mode, mask in ((lim.line_rating, self._line_mask), (lim.transformer_rating, self._xfmr_mask)):
+            if mode != "ignore":
+                out[mask] = (pct_norm if mode == "normal" else pct_norm * self._emerg_per_norm)[mask]
+        return out
+
+    def _read(self, state, converged, load_on, energized_sections, p_out, q_out, reference) -> GridResult:
         dss, lim = self.dss, self.spec.limits
         weighted = float((self.load_rated_kw * self.load_weight)[load_on].sum())
         rated = float(self.load_rated_kw[load_on].sum())
@@ -586,7 +694,7 @@ class RestorationGrid:
         if not converged:
             nan = float("nan")
             return GridResult(state, False, False, ("convergence",), nan, weighted, rated, nan,
-                              tuple(p_out), tuple(q_out), nan, nan, nan, nan, names)
+                              tuple(p_out), tuple(q_out), (nan,) * len(p_out), nan, nan, nan, nan, names)
         vmag = np.asarray(dss.Circuit.AllBusMagPu())
         on = np.isin(self._node_section, list(energized_sections))
         v = vmag[on]
@@ -594,20 +702,11 @@ class RestorationGrid:
         v_max = float(v.max()) if v.size else 1.0
         losses = dss.Circuit.Losses()[0] / 1000.0
         served = float(p_out.sum() - losses)
-
-        pct_norm = None
-
-        def loading(mode: str, mask: np.ndarray) -> float:
-            nonlocal pct_norm
-            if mode == "ignore" or not mask.any():
-                return 0.0
-            if pct_norm is None:
-                pct_norm = np.asarray(dss.PDElements.AllPctNorm(False))
-            pct = pct_norm if mode == "normal" else pct_norm * self._emerg_per_norm
-            return float(pct[mask].max())
-
-        line_load = loading(lim.line_rating, self._line_mask)
-        xfmr_load = loading(lim.transformer_rating, self._xfmr_mask)
+        checked = self._line_mask | self._xfmr_mask
+        pct = self._loading_pct() if checked.any() else np.zeros(len(self._line_mask))
+        line_load = float(pct[self._line_mask].max(initial=0.0))
+        xfmr_load = float(pct[self._xfmr_mask].max(initial=0.0))
+        phase_loading = self._der_phase_loading(reference)
 
         violations = []
         if not (np.isfinite(v_min) and np.isfinite(v_max)):
@@ -624,8 +723,10 @@ class RestorationGrid:
         for i, name in enumerate(self.der_names):
             if p_out[i] > self.der_kw_cap[i] * tol or p_out[i] < -lim.der_tolerance * self.der_kw_cap[i]:
                 violations.append(f"der_kw:{name}")
-            if math.hypot(p_out[i], q_out[i]) > self.der_kva_cap[i] * tol:
+            if lim.der_rating == "total" and math.hypot(p_out[i], q_out[i]) > self.der_kva_cap[i] * tol:
                 violations.append(f"der_kva:{name}")
+            if lim.der_rating == "per_phase" and phase_loading[i] > tol:
+                violations.append(f"der_phase:{name}")
         return GridResult(state, True, not violations, tuple(violations), served, weighted, rated, float(losses),
-                          tuple(float(x) for x in p_out), tuple(float(x) for x in q_out), v_min, v_max,
-                          line_load, xfmr_load, names)
+                          tuple(float(x) for x in p_out), tuple(float(x) for x in q_out),
+                          tuple(float(x) for x in phase_loading), v_min, v_max, line_load, xfmr_load, names)

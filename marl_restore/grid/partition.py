@@ -19,8 +19,10 @@ Method (same for every feeder):
 5. Breakers are primary lines: first the head of every lateral hanging off a core (largest first,
    laterals under ``plan.min_lateral_kw`` stay fused, not switched), then the heaviest section is
    split where it best halves, until the breaker budget is used. Loads left on a core are behind
-   no breaker: they are not part of the restoration problem and stay de-energized.
-6. DER kW are shared out in proportion to each microgrid's controllable load (largest remainder).
+   no breaker: they come on with the microgrid's DER at the first step (always on).
+6. DER kW: each microgrid's unit first covers its core alone (the isolated post-outage solve's
+   output and worst-phase current, with ``core_headroom``), then the rest of ``der_kw`` is shared
+   in proportion to controllable load (largest remainder).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class CasePlan:
     min_lateral_kw: float = 0.0
     kva_per_kw: float = 1.2
     der_step_kw: float = 10.0
+    core_headroom: float = 1.25  # a unit carries its core alone with this margin on kW and worst-phase current
     bus_coords: str | None = None
     load_model: str = "constant_power"
     controls: dict = field(default_factory=dict)
@@ -415,16 +418,35 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
         mg.breakers.sort(key=lambda b: (depth[b.child], b.element))
 
 
-def _size_ders(plan: CasePlan, microgrids: list[Microgrid]) -> None:
-    """Largest-remainder shares of plan.der_kw in steps of der_step_kw, in proportion to load."""
+def _size_ders(plan: CasePlan, microgrids: list[Microgrid], floors: list[float] | None = None) -> None:
+    """Each unit its floor (kW, in der_step_kw steps), then largest-remainder shares of what is left of
+    plan.der_kw in proportion to controllable load."""
     step = plan.der_step_kw
+    base = [math.ceil(f / step - 1e-9) for f in floors] if floors else [0] * len(microgrids)
+    spare = round(plan.der_kw / step) - sum(base)
+    if spare < 0:
+        raise ValueError(f"{plan.name}: der_kw {plan.der_kw} cannot cover the microgrid cores ({sum(base) * step} kW)")
     total = sum(mg.controllable_kw for mg in microgrids)
-    exact = [plan.der_kw / step * mg.controllable_kw / total for mg in microgrids]
+    exact = [spare * mg.controllable_kw / total for mg in microgrids]
     units = [math.floor(x) for x in exact]
-    for i in sorted(range(len(exact)), key=lambda i: units[i] - exact[i])[:round(plan.der_kw / step) - sum(units)]:
+    for i in sorted(range(len(exact)), key=lambda i: units[i] - exact[i])[:spare - sum(units)]:
         units[i] += 1
-    for mg, u in zip(microgrids, units):
-        mg.der_kw = u * step
+    for mg, b, u in zip(microgrids, base, units):
+        mg.der_kw = (b + u) * step
+
+
+def core_floors(case: Case, feeders_root: str | None = None) -> list[float]:
+    """kW each unit needs to carry its microgrid's core alone: the isolated post-outage solve's output
+    and worst-phase loading (current scales as 1 / rating), times the plan's headroom."""
+    from .engine import RestorationGrid
+    from .spec import parse_spec
+
+    import yaml
+
+    spec = parse_spec(yaml.safe_load(render(case)), source=f"partition {case.plan.name}")
+    result = RestorationGrid(spec, feeders_root=feeders_root, coupling="isolated").reset()
+    return [case.plan.core_headroom * max(kw, loading * mg.der_kw)
+            for kw, loading, mg in zip(result.der_kw, result.der_phase_loading, case.microgrids)]
 
 
 # ---------------------------------------------------------------------------------------------- YAML
@@ -446,7 +468,7 @@ def render(case: Case) -> str:
             "# not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.",
             "#", f"# Restored region: {case.region_kw:.0f} kW behind {_element(plan.head)}; "
             f"{sum(mg.controllable_kw for mg in case.microgrids):.0f} kW behind breakers, "
-            f"{sum(mg.core_kw for mg in case.microgrids):.0f} kW left on microgrid cores (behind no breaker)."]
+            f"{sum(mg.core_kw for mg in case.microgrids):.0f} kW on microgrid cores (behind no breaker, always on)."]
     out += [f"name: {plan.name}", f"description: {plan.description}", f"master: {plan.master}",
             f"load_model: {plan.load_model}"]
     if plan.bus_coords:
@@ -493,14 +515,15 @@ isolated (each microgrid on its own DER).
 Breakers are the feeder's lines where a utility puts reclosers and sectionalizers: the head of
 every lateral leaving a microgrid core, then backbone sectionalizers that split the heaviest
 section. Each breaker switches every load in the section behind it. The mg5 core (152-60) joins
-its two ties, so its three directly connected loads (S52a, S53a, S60a: 100 kW) are behind no
-breaker and stay de-energized.
+its two ties, so its three directly connected loads (S52a, S53a, S60a: 100 kW, all on phase a)
+are behind no breaker: they come on with pv5 at the first step (always on).
 
 DERs: one three-phase grid-forming inverter per microgrid on its core, at the bus closest to the
-microgrid's load (load-weighted line length), sized in proportion to the microgrid's controllable
-load (2400 kW in total, about 78 % of it) and rated 1.2 kVA per kW for the feeder's reactive
-demand (load power factor about 0.89). In a networked island the largest unit is the voltage
-reference and the others share demand in proportion to kW.
+microgrid's load (load-weighted line length), rated 1.2 kVA per kW for the feeder's reactive
+demand (load power factor about 0.89); 2400 kW in total. Each unit first covers its core alone
+(isolated post-outage output and worst-phase current, 25 % headroom: pv5 carries 100 kW on one
+phase), the rest is shared in proportion to controllable load. In a networked island the largest
+unit is the voltage reference and the others share demand in proportion to kW.
 
 Controls: the line regulators inside the microgrids (reg3 at bus 25, reg4 at bus 160) are locked
 at neutral tap. Their controls are set for flow from the substation; fed from inverters
@@ -528,14 +551,15 @@ switch or fuse on the same branch-free stretch is used when there is one): the h
 lateral of 15 kW or more leaving a core (smaller laterals stay fused, not switched), then
 sectionalizers splitting the heaviest section until the 77 breakers are placed. Each breaker
 switches every service transformer (and its customers) in the section behind it. Service
-transformers hanging directly on a core, and unswitched laterals, are behind no breaker: their
-cutouts stay open for the restoration (they are not part of the problem) and they stay
-de-energized.
+transformers hanging directly on a core, and unswitched laterals, are behind no breaker: they come
+on with the microgrid's DER at the first step (always on) and draw on its budget.
 
 DERs: one three-phase grid-forming PV inverter per microgrid on its core, at the bus closest to
-its load (load-weighted line length), sized in proportion to the microgrid's controllable load
-(2400 kW in total) at 1.2 kVA per kW. The largest unit in an island is the voltage reference;
-the others share demand in proportion to kW.
+its load (load-weighted line length), at 1.2 kVA per kW, 2400 kW in total. Each unit first covers
+its core alone (the isolated post-outage output and worst-phase current with 25 % headroom: the
+split-phase residential cores are far from balanced), the rest is shared in proportion to
+controllable load. The largest unit in an island is the voltage reference; the others share
+demand in proportion to kW.
 
 Controls: the regulator-2 bank (the only regulator in the zone) is locked at neutral tap (its
 controls are set for flow from the substation and would run away on reverse power fed from
@@ -582,7 +606,9 @@ def build(name: str, feeders_root: str | None = None) -> Case:
     plan = PLANS[name]
     folder = ensure_feeder(plan.master.split("/")[0], feeders_root)
     topo = read_topology(folder.parent / plan.master, folder / "Fuses.DSS")
-    return partition(topo, plan)
+    case = partition(topo, plan)
+    _size_ders(plan, case.microgrids, core_floors(case, feeders_root))
+    return case
 
 
 def main(argv=None) -> int:

@@ -16,6 +16,7 @@ import yaml
 
 COUPLING_MODES = ("networked", "isolated")
 RATING_MODES = ("normal", "emergency", "ignore")
+DER_RATINGS = ("per_phase", "total")
 DER_MODES = ("grid_forming", "pq")
 LOAD_MODELS = ("constant_power", "stock")
 REGULATOR_TAPS = ("base_case", "neutral")
@@ -38,6 +39,7 @@ class BreakerSpec:
     name: str
     loads: tuple[LoadSpec, ...] = ()  # empty with `line`: every load in the section behind it
     line: str | None = None  # reuse this existing line as the breaker; None = insert a new switch
+    weight: float = 1.0  # priority weight of the loads behind it (a load's own weight wins)
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,9 @@ class LimitsSpec:
     line_rating: str = "normal"
     transformer_rating: str = "normal"
     der_tolerance: float = 1e-5  # relative slack on DER capacity checks (solver noise)
+    # per_phase: every phase current of a DER within its rated current (kVA / phases at nominal voltage),
+    # as an inverter's current limit trips; total: three-phase kVA only (the unbalance is unchecked)
+    der_rating: str = "per_phase"
 
 
 @dataclass(frozen=True)
@@ -102,6 +107,11 @@ class FeederSpec:
         if coupling not in COUPLING_MODES:
             raise SpecError(f"{self.source}: coupling: '{coupling}' is not one of {list(COUPLING_MODES)}")
         return dataclasses.replace(self, coupling=coupling)
+
+    def with_der_rating(self, der_rating: str) -> "FeederSpec":
+        if der_rating not in DER_RATINGS:
+            raise SpecError(f"{self.source}: limits.der_rating: '{der_rating}' is not one of {list(DER_RATINGS)}")
+        return dataclasses.replace(self, limits=dataclasses.replace(self.limits, der_rating=der_rating))
 
 
 def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset()) -> dict:
@@ -160,6 +170,7 @@ def _breaker(where: str, data) -> BreakerSpec:
         name=str(data["name"]).lower(),
         loads=tuple(_load(f"{where}.loads[{i}]", ld, weight) for i, ld in enumerate(loads)),
         line=None if line is None else str(line).lower(),
+        weight=weight,
     )
 
 
@@ -188,7 +199,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
     mode = _choice(f"{source}: coupling.mode", coupling.get("mode", "networked"), COUPLING_MODES)
 
     limits_data = _keys(f"{source}: limits", data.get("limits") or {},
-                        {"voltage_pu", "line_rating", "transformer_rating", "der_tolerance"})
+                        {"voltage_pu", "line_rating", "transformer_rating", "der_tolerance", "der_rating"})
     band = limits_data.get("voltage_pu", [0.95, 1.05])
     if not (isinstance(band, list) and len(band) == 2):
         raise SpecError(f"{source}: limits.voltage_pu: expected [min, max]")
@@ -201,6 +212,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         transformer_rating=_choice(f"{source}: limits.transformer_rating",
                                    limits_data.get("transformer_rating", "normal"), RATING_MODES),
         der_tolerance=_number(f"{source}: limits.der_tolerance", limits_data.get("der_tolerance", 1e-5), True),
+        der_rating=_choice(f"{source}: limits.der_rating", limits_data.get("der_rating", "per_phase"), DER_RATINGS),
     )
 
     controls_data = _keys(f"{source}: controls", data.get("controls") or {}, {"regulator_taps", "capacitors"})

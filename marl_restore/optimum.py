@@ -1,29 +1,38 @@
 """Verified optimum of a restoration case, checked in OpenDSS: exact enumeration of breaker states
 for small cases, the LinDistFlow MILP (``marl_restore.milp``) above ``max_enumeration_states``.
 
-Results are cached per spec (content, coupling, limits) and method in the user cache so training
-runs compare against the same number without recomputing it.
+Results are cached in the user cache so training runs compare against the same number without
+recomputing it, under a key over everything that decides the answer (:func:`cache_key`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
 import os
+import sys
+import tempfile
 import time
-from pathlib import Path
+from importlib.metadata import version
+from pathlib import Path, PurePosixPath
 
 from omegaconf import DictConfig
 
 from .build import make_grid
 from .errors import ConfigError
 from .grid import RestorationGrid
-from .grid.feeders import default_cache_dir
+from .grid.feeders import default_cache_dir, file_digests, manifest_files
 
-
-def spec_fingerprint(grid: RestorationGrid) -> str:
-    return hashlib.sha256(repr(grid.spec).encode()).hexdigest()[:16]
+# Part of the cache key. Bump it whenever a change to the engine (grid/engine.py), the MILP
+# (milp.py) or the search here can change the optimum of a case: older cache entries are then unused.
+OPTIMUM_MODEL_VERSION = 2
+# Their versions are part of the cache key too: this package, the power flow, the MILP solver.
+KEY_DISTRIBUTIONS = ("marl_restore", "opendssdirect.py", "dss-python", "highspy")
+# A cache entry without these is foreign or damaged, and is solved again.
+ENTRY_KEYS = ("cache_key", "method", "feasible", "optimum_weighted", "optimum_kw", "optimum_rated_kw",
+              "optimum_state", "upper_bound_weighted", "seconds")
 
 
 def enumerate_optimum(grid: RestorationGrid, max_states: int = 1 << 20) -> dict:
@@ -92,6 +101,66 @@ def optimum_cache_dir() -> Path:
     return Path(os.environ.get("MARL_RESTORE_CACHE", default_cache_dir().parent)) / "optimum"
 
 
+def feeder_file_digests(grid: RestorationGrid) -> dict[str, str | None]:
+    """SHA-256 of the files OpenDSS reads for this case, as they are on disk: every manifest file of the
+    feeder folder (the case-fix copies included), the master and the bus coordinates."""
+    root = Path(grid.dss.Basic.DataPath())  # the folder of the master OpenDSS compiled
+    for _ in PurePosixPath(grid.spec.master).parent.parts:
+        root = root.parent
+    spec = grid.spec
+    return file_digests(root, [*manifest_files(spec.feeder_dir), spec.master, *filter(None, [spec.bus_coords])])
+
+
+def cache_key(grid: RestorationGrid, method: str, options: dict) -> str:
+    """SHA-256 over the parsed spec (coupling and limits included, not the path it came from), the feeder
+    files on disk, the method and its options, and the code versions."""
+    spec = dataclasses.asdict(grid.spec)
+    del spec["source"]
+    inputs = {"spec": spec, "feeder_files": feeder_file_digests(grid), "method": method, "options": options,
+              "model_version": OPTIMUM_MODEL_VERSION, "versions": {d: version(d) for d in KEY_DISTRIBUTIONS}}
+    return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
+
+
+def read_entry(path: Path, key: str) -> dict | None:
+    """The cached summary at ``path``; None when there is none, or it is unreadable or not this key's."""
+    try:
+        entry = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):  # truncated or garbage (UnicodeDecodeError is a ValueError)
+        entry = None
+    if isinstance(entry, dict) and entry.get("cache_key") == key and set(ENTRY_KEYS) <= entry.keys():
+        return entry
+    print(f"marl_restore: optimum cache entry {path} is unreadable or foreign; solving again", file=sys.stderr)
+    return None
+
+
+def write_entry(path: Path, summary: dict) -> None:
+    """Atomic: a temporary file in the same folder, then os.replace. Parallel writers of one key each
+    replace the whole file, so a reader sees one complete entry (or none)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_plain(summary), f, indent=2)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def milp_options(milp: dict | None) -> dict:
+    """MILP_DEFAULTS updated with ``milp``, each value of its default's type."""
+    opts = {**MILP_DEFAULTS, **(milp or {})}
+    unknown = set(opts) - set(MILP_DEFAULTS)
+    if unknown:
+        raise ConfigError(f"optimum.milp: unknown key '{sorted(unknown)[0]}' (allowed: {sorted(MILP_DEFAULTS)})")
+    for k, v in opts.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"optimum.milp.{k}: expected a number, got {v!r}")
+    return {k: type(MILP_DEFAULTS[k])(v) for k, v in opts.items()}
+
+
 def resolve_method(grid: RestorationGrid, method: str, max_states: int) -> str:
     if method not in METHODS:
         raise ConfigError(f"optimum.method: '{method}' is not one of {list(METHODS)}")
@@ -106,25 +175,24 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
 
     ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
     ``milp``: options for the MILP (keys of MILP_DEFAULTS).
+    The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
     """
     method = resolve_method(grid, method, max_states)
-    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{method}-{spec_fingerprint(grid)}.json"
-    if use_cache and path.is_file():
-        summary = json.loads(path.read_text())
-        summary["cached"] = True
-        return summary
+    opts = milp_options(milp)
+    # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
+    key = cache_key(grid, method, opts if method == "milp" else {})
+    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{method}-{key}.json"
+    entry = read_entry(path, key) if use_cache else None
+    if entry is not None:
+        return {**entry, "cached": True}
     start = time.perf_counter()
     if method == "enumeration":
         found = enumerate_optimum(grid, max_states)
     else:
         from .milp import solve_milp
 
-        opts = {**MILP_DEFAULTS, **(milp or {})}
-        unknown = set(opts) - set(MILP_DEFAULTS)
-        if unknown:
-            raise ConfigError(f"optimum.milp: unknown key '{sorted(unknown)[0]}' (allowed: {sorted(MILP_DEFAULTS)})")
-        found = solve_milp(grid, mip_rel_gap=float(opts["gap"]), mip_max_nodes=int(opts["max_nodes"]),
-                           time_limit=float(opts["time_limit"]), max_rounds=int(opts["max_rounds"]))
+        found = solve_milp(grid, mip_rel_gap=opts["gap"], mip_max_nodes=opts["max_nodes"],
+                           time_limit=opts["time_limit"], max_rounds=opts["max_rounds"])
     summary = optimum_summary(grid, found)
     # Re-check the answer on a fresh solve (no cache) before it is trusted.
     t = time.perf_counter()
@@ -135,9 +203,9 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
                                 or abs(check.restored_weighted - summary["optimum_weighted"]) > 1e-6):
         raise RuntimeError(f"optimum of {grid.spec.name} failed its OpenDSS re-check: {check.violations}")
     summary["seconds"] = time.perf_counter() - start
+    summary["cache_key"] = key
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(_plain(summary), indent=2))
+        write_entry(path, summary)
     summary["cached"] = False
     return summary
 
@@ -169,8 +237,9 @@ def optimum_task(cfg: DictConfig) -> dict:
     bound = summary["upper_bound_weighted"]
     gap = f", bound {bound:.1f} (gap {100 * (bound - summary['optimum_weighted']) / bound:.2f}%)" if bound else ""
     rounds = f", {summary['milp_rounds']} MILP round(s)" if summary.get("milp_rounds") else ""
+    cached = " (from the cache)" if summary["cached"] else ""
     print(f"{grid.spec.name} ({grid.spec.coupling}) optimum by {summary['method']}: "
           f"{summary['optimum_rated_kw']:.1f} kW rated ({summary['optimum_kw']:.1f} kW served, "
           f"{summary['optimum_pct_of_generation']:.2f}% of {summary['available_kw']:.0f} kW){gap}{rounds}, "
-          f"closed: {', '.join(summary['closed_breakers']) or 'none'}")
+          f"closed: {', '.join(summary['closed_breakers']) or 'none'}{cached}")
     return summary

@@ -48,7 +48,7 @@ feeders:
 optimum:
   method: auto       # auto: enumeration up to max_enumeration_states, the MILP above | enumeration | milp
   max_enumeration_states: 1048576   # exact enumeration up to 2^20 breaker states
-  cache: true        # reuse an optimum computed for the same spec (user cache dir)
+  cache: true        # reuse an optimum solved before for the same spec, feeder files, options and code (user cache dir)
   milp:              # LinDistFlow MILP (HiGHS), every answer re-checked in OpenDSS
     gap: 1.0e-4      # relative MIP gap per solve
     max_nodes: 100   # branch-and-bound nodes per solve (a deterministic work cap)

@@ -15,7 +15,7 @@ from marl_restore.grid.feeders import CASE_FIXES, read_manifest, sha256
 from marl_restore.grid.spec import spec_path
 from marl_restore.optimum import ENTRY_KEYS, feeder_file_digests, read_entry, solve_optimum, write_entry
 
-LOAD_675A = "New Load.675a Bus1=675.1    Phases=1 Conn=Wye  Model=1 kV=2.4  kW=485 "
+LOAD_634A = "New Load.634a Bus1=634.1     Phases=1 Conn=Wye  Model=1 kV=0.277  kW=160 "  # in the optimum
 
 
 @pytest.fixture
@@ -65,8 +65,8 @@ def test_an_edited_feeder_copy_is_solved_again(cache, tmp_path):
     copy = solve_optimum(RestorationGrid("ieee13", feeders_root=str(root), verify_feeders=False))
     assert copy["cached"] and copy["cache_key"] == stock["cache_key"]  # the same bytes elsewhere
     master = root / "13Bus" / "IEEE13Nodeckt.dss"
-    assert LOAD_675A in master.read_text()
-    master.write_text(master.read_text().replace(LOAD_675A, LOAD_675A.replace("kW=485", "kW=1485")))
+    assert LOAD_634A in master.read_text()
+    master.write_text(master.read_text().replace(LOAD_634A, LOAD_634A.replace("kW=160", "kW=1160")))
     edited = solve_optimum(RestorationGrid("ieee13", feeders_root=str(root), verify_feeders=False))
     assert not edited["cached"] and edited["cache_key"] != stock["cache_key"]
     assert edited["optimum_rated_kw"] != stock["optimum_rated_kw"]

@@ -8,8 +8,9 @@ defaults:
   - env: default
   - agent: dqn
 
-task: train          # train | optimum | benchmark | report | feeder_map | fetch_feeders
+task: train          # train | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
+plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:

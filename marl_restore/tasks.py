@@ -42,6 +42,12 @@ def _report(cfg: DictConfig) -> dict:
     return report_task(cfg)
 
 
+def _check(cfg: DictConfig) -> dict:
+    from .loops.check import check_task
+
+    return check_task(cfg)
+
+
 def _feeder_map(cfg: DictConfig) -> dict:
     from .maps import feeder_map_task
 
@@ -49,7 +55,8 @@ def _feeder_map(cfg: DictConfig) -> dict:
 
 
 TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report,
-         "feeder_map": _feeder_map, "benchmark": _benchmark}
+         "feeder_map": _feeder_map, "benchmark": _benchmark,
+         "check": _check}
 
 
 def run_task(cfg: DictConfig) -> dict:

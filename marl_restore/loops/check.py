@@ -1,0 +1,73 @@
+"""``task=check``: switching plans a user supplies, checked as an operator would before executing one.
+
+    python -m marl_restore task=check feeder=ieee123 plan=PATH
+
+PATH is a JSON file holding a list of breaker states, each a list of 0/1 in the spec's breaker order
+or a list of closed breaker names. Every state is solved fresh in OpenDSS on one engine build; per
+state: ``feasible``, the named ``violations`` (limit, element / DER / phase, value, limit value),
+``restored_weighted``, ``restored_rated_kw``, ``restored_kw`` and ``losses_kw``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from ..build import make_grid
+from ..errors import ConfigError
+
+
+def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
+    """The plan's states as 0/1 tuples; a ConfigError naming the file and the entry otherwise."""
+    if not path:
+        raise ConfigError("plan: give a JSON file of breaker states, e.g. plan=plan.json")
+    file = Path(path)
+    try:
+        data = json.loads(file.read_text())
+    except OSError as exc:
+        raise ConfigError(f"plan: cannot read {file} ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise ConfigError(f"plan: {file} is not valid JSON ({exc})") from None
+    if not isinstance(data, list) or not data:
+        raise ConfigError(f"{file}: expected a non-empty list of breaker states")
+    index = {b: i for i, b in enumerate(breakers)}
+    states = []
+    for k, entry in enumerate(data):
+        where = f"{file}: state [{k}]"
+        if not isinstance(entry, list):
+            raise ConfigError(f"{where}: expected a list of 0/1 or of closed breaker names, got {type(entry).__name__}")
+        if all(isinstance(x, str) for x in entry):
+            unknown = [x for x in entry if x.lower() not in index]
+            if unknown:
+                raise ConfigError(f"{where}: unknown breaker '{unknown[0]}' (the case has {len(breakers)}, "
+                                  f"e.g. {', '.join(breakers[:3])})")
+            closed = {index[x.lower()] for x in entry}
+            states.append(tuple(int(i in closed) for i in range(len(breakers))))
+        elif all(x in (0, 1) and not isinstance(x, float) for x in entry):
+            if len(entry) != len(breakers):
+                raise ConfigError(f"{where}: {len(entry)} entries, the case has {len(breakers)} breakers")
+            states.append(tuple(int(x) for x in entry))
+        else:
+            raise ConfigError(f"{where}: mixes names and numbers, or holds a value other than 0/1")
+    return states
+
+
+def check_task(cfg: DictConfig) -> dict:
+    grid = make_grid(cfg)
+    states = read_plan(cfg.plan, grid.breaker_names)
+    rows = []
+    for k, state in enumerate(states):
+        result = grid.evaluate_fresh(state)
+        violations = [] if result.feasible else grid.explain(state)
+        rows.append({"index": k, "closed_breakers": [b for b, s in zip(grid.breaker_names, state) if s],
+                     "state": list(state), "feasible": result.feasible, "violations": violations,
+                     "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
+                     "restored_kw": result.restored_kw, "losses_kw": result.losses_kw})
+        kinds = sorted({v["limit"] for v in violations})
+        print(f"state {k}: {'feasible' if result.feasible else 'INFEASIBLE (' + ', '.join(kinds) + ')'}, "
+              f"restored {result.restored_weighted:.1f} weighted, {result.restored_rated_kw:.1f} kW rated")
+    return {"task": "check", "feeder": grid.spec.name, "coupling": grid.spec.coupling,
+            "der_rating": grid.spec.limits.der_rating, "plan": str(cfg.plan), "breakers": grid.breaker_names,
+            "states": rows, "feasible": sum(r["feasible"] for r in rows), "status": "complete"}

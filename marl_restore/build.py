@@ -8,12 +8,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from .errors import ConfigError
 from .grid import RestorationGrid
+from .grid.spec import WEIGHT_MODES
 
 
 def make_grid(cfg: DictConfig, **overrides) -> RestorationGrid:
     """The grid of ``cfg.feeder``; ``overrides``: other ``RestorationGrid`` keywords (the benchmark's)."""
+    if cfg.feeder.weights not in WEIGHT_MODES:
+        raise ConfigError(f"feeder.weights: '{cfg.feeder.weights}' is not one of {list(WEIGHT_MODES)}")
     kwargs = {"feeders_root": cfg.feeders.root, "verify_feeders": cfg.feeders.verify,
-              "coupling": cfg.feeder.coupling, "cache_size": cfg.feeder.cache_size}
+              "coupling": cfg.feeder.coupling, "cache_size": cfg.feeder.cache_size, "weights": cfg.feeder.weights}
     return RestorationGrid(cfg.feeder.spec, **{**kwargs, **overrides})
 
 

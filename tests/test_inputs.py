@@ -76,6 +76,15 @@ def test_cli_bad_spec_exits_nonzero_with_one_line(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_bad_weights_mode_is_one_error_line(tmp_path):
+    with pytest.raises(SpecError, match="weights: 'bogus' is not one of"):
+        RestorationGrid("ieee13", weights="bogus")
+    proc = run_cli("task=optimum", "feeder.weights=bogus", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
+    error_lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("error:")]
+    assert proc.returncode == 2 and len(error_lines) == 1 and "feeder.weights: 'bogus'" in error_lines[0]
+    assert "Traceback" not in proc.stderr
+
+
 def test_cli_unknown_task(tmp_path):
     proc = run_cli("task=nope", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
     assert proc.returncode == 2 and "task: unknown task 'nope'" in proc.stderr

@@ -2,3 +2,4 @@
 spec: ieee8500
 coupling: null       # null = the spec's mode; networked | isolated
 cache_size: 65536    # power-flow results kept per breaker state
+weights: spec        # spec: the spec's load priorities (critical loads 10, others 1) | uniform: every load 1

@@ -59,10 +59,11 @@ class RestorationGrid:
 
     def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,
                  verify_feeders: bool = True, coupling: str | None = None, cache_size: int = 1 << 16,
-                 budget_screen: bool = True):
+                 budget_screen: bool = True, weights: str = "spec"):
         """``cache_size=0`` turns every cache off (each call solves); ``budget_screen=False`` makes
-        every feasibility check a power flow (``within_budget`` always True): both for benchmarks."""
-        spec = spec if isinstance(spec, FeederSpec) else load_spec(spec)
+        every feasibility check a power flow (``within_budget`` always True): both for benchmarks.
+        ``weights``: ``spec`` (the spec's load priorities) or ``uniform`` (every load weighs 1)."""
+        spec = (spec if isinstance(spec, FeederSpec) else load_spec(spec)).with_weights(weights)
         self.budget_screen = bool(budget_screen)
         self.spec = spec.with_coupling(coupling) if coupling else spec
         folder = ensure_feeder(self.spec.feeder_dir, feeders_root, verify_files=verify_feeders)
@@ -275,6 +276,7 @@ class RestorationGrid:
             names = [ld.name for ld in b.loads] or sorted(n for n, bus in load_bus.items() if section_of[bus] == behind)
             self.breaker_loads.append(names)
         controlled = [n for names in self.breaker_loads for n in names]
+        breaker_weight = {n: b.weight for b, names in zip(spec.breakers, self.breaker_loads) for n in names}
         if len(set(controlled)) != len(controlled):
             dup = sorted({n for n in controlled if controlled.count(n) > 1})[0]
             raise self._error("breakers", f"load '{dup}' sits behind more than one breaker")
@@ -285,8 +287,7 @@ class RestorationGrid:
             dss.Loads.Name(n)
             rated.append(dss.Loads.kW())
             kvar.append(dss.Loads.kvar())
-            weight.append(ratings[n].weight if n in ratings else next(
-                (ld.weight for b in spec.breakers for ld in b.loads if ld.name == n), 1.0))
+            weight.append(ratings[n].weight if n in ratings else breaker_weight[n])
         self.load_rated_kw = np.array(rated)
         self.load_rated_kvar = np.array(kvar)
         self.load_weight = np.array(weight)

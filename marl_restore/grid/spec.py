@@ -20,6 +20,7 @@ DER_MODES = ("grid_forming", "pq")
 LOAD_MODELS = ("constant_power", "stock")
 REGULATOR_TAPS = ("base_case", "neutral")
 CAPACITOR_STATES = ("base_case", "open", "closed")
+WEIGHT_MODES = ("spec", "uniform")  # spec: the priority weights as written; uniform: every load weighs 1
 
 
 class SpecError(ValueError):
@@ -38,6 +39,7 @@ class BreakerSpec:
     name: str
     loads: tuple[LoadSpec, ...] = ()  # empty with `line`: every load in the section behind it
     line: str | None = None  # reuse this existing line as the breaker; None = insert a new switch
+    weight: float = 1.0  # priority weight of the loads behind it (explicit loads may override it)
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,18 @@ class FeederSpec:
             raise SpecError(f"{self.source}: coupling: '{coupling}' is not one of {list(COUPLING_MODES)}")
         return dataclasses.replace(self, coupling=coupling)
 
+    def with_weights(self, weights: str) -> "FeederSpec":
+        """``spec``: the priority weights as written; ``uniform``: every load weighs 1 (unweighted objective)."""
+        if _choice("weights", weights, WEIGHT_MODES) == "spec":
+            return self
+
+        def one(b: BreakerSpec) -> BreakerSpec:
+            loads = tuple(dataclasses.replace(ld, weight=1.0) for ld in b.loads)
+            return dataclasses.replace(b, weight=1.0, loads=loads)
+
+        return dataclasses.replace(self, microgrids=tuple(
+            dataclasses.replace(mg, breakers=tuple(one(b) for b in mg.breakers)) for mg in self.microgrids))
+
 
 def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset()) -> dict:
     if not isinstance(data, dict):
@@ -160,6 +174,7 @@ def _breaker(where: str, data) -> BreakerSpec:
         name=str(data["name"]).lower(),
         loads=tuple(_load(f"{where}.loads[{i}]", ld, weight) for i, ld in enumerate(loads)),
         line=None if line is None else str(line).lower(),
+        weight=weight,
     )
 
 

@@ -34,6 +34,13 @@
 # not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.
 #
 # Restored region: 3190 kW behind Line.l10; 3090 kW behind breakers, 100 kW left on microgrid cores (behind no breaker).
+#
+# Priorities: in each microgrid the breaker section holding its largest three-phase service (a bus
+# whose loads take all three phases: hospitals, water and wastewater pumping and emergency
+# services are supplied that way) is critical and weighs 10 in the objective, every other
+# load 1. A microgrid with no three-phase service (single-phase laterals: homes and small shops)
+# has no critical section.
+# Critical: 595 kW of the 3090 kW behind breakers (19.3 %); `feeder.weights=uniform` weighs every load 1.
 name: ieee123
 description: IEEE 123-node feeder, five networked microgrids, 26 breakers, 2400 kW DER
 master: 123Bus/IEEE123Master.dss
@@ -62,7 +69,7 @@ microgrids:
     ders: [pv1]
     breakers:
       - {name: cb_l66, line: l66}  # 68: 60.0 kW, 2 loads
-      - {name: cb_l67, line: l67}  # 72: 245.0 kW, 3 loads
+      - {name: cb_l67, line: l67, weight: 10}  # 72: 245.0 kW, 3 loads; critical: three-phase service at 76 (245 kW)
       - {name: cb_l72, line: l72}  # 73: 120.0 kW, 3 loads
       - {name: cb_l96, line: l96}  # 98: 120.0 kW, 3 loads
       - {name: cb_l70, line: l70}  # 70: 60.0 kW, 2 loads
@@ -78,7 +85,7 @@ microgrids:
       - {name: cb_l114, line: l114}  # 35: 120.0 kW, 4 loads
       - {name: cb_l36, line: l36}  # 40: 120.0 kW, 5 loads
       - {name: cb_l45, line: l45}  # 47: 105.0 kW, 1 loads
-      - {name: cb_l47, line: l47}  # 48: 210.0 kW, 1 loads
+      - {name: cb_l47, line: l47, weight: 10}  # 48: 210.0 kW, 1 loads; critical: three-phase service at 48 (210 kW)
       - {name: cb_l48, line: l48}  # 49: 200.0 kW, 5 loads
   # mg3: 460 kW behind 3 breakers; core of 2 buses from 13 (0 kW on it), ties Line.sw3, Line.sw2
   - name: mg3
@@ -101,5 +108,5 @@ microgrids:
       - {name: cb_l54, line: l54}  # 55: 40.0 kW, 2 loads
       - {name: cb_l57, line: l57}  # 58: 40.0 kW, 2 loads
       - {name: cb_l61, line: l61}  # 62: 155.0 kW, 3 loads
-      - {name: cb_l64, line: l64}  # 65: 140.0 kW, 3 loads
+      - {name: cb_l64, line: l64, weight: 10}  # 65: 140.0 kW, 3 loads; critical: three-phase service at 65 (140 kW)
       - {name: cb_l65, line: l65}  # 66: 75.0 kW, 1 loads

@@ -15,7 +15,15 @@
 #
 # Loads: one new breaker per aggregated load, inserted between the load's bus and the load.
 # Rated kW are the paper's; load 671 is 1150 kW in the paper against 1155 kW stock, so the spec
-# overrides it (kW and kvar scaled together). Weights default to 1.
+# overrides it (kW and kvar scaled together).
+#
+# Priorities (the rule of the generated cases, applied by hand): in each microgrid the breaker
+# section holding its largest three-phase service (a bus whose loads take all three phases:
+# hospitals, water and wastewater pumping and emergency services are supplied that way) is critical
+# and weighs 10 in the objective, every other load 1. MG1's three-phase services are 634 (400 kW)
+# and 670 (200 kW), MG2's 671 (1150 kW) and 675 (843 kW): cb634 and cb671 are critical, 1550 kW of
+# the 3461 kW behind breakers (44.8 %: this small feeder's two largest loads).
+# `feeder.weights=uniform` weighs every load 1 (the paper's unweighted figures).
 #
 # Limits: 0.95-1.05 pu on every energized node (ANSI C84.1 range A), line ampacity at normal
 # rating. Transformers are held to their emergency rating (150 % of nameplate in the stock
@@ -47,13 +55,13 @@ microgrids:
     breakers:
       - {name: cb646, loads: ["646"]}
       - {name: cb645, loads: ["645"]}
-      - {name: cb634, loads: [634a, 634b, 634c]}
+      - {name: cb634, weight: 10, loads: [634a, 634b, 634c]}  # critical
       - {name: cb670, loads: [670a, 670b, 670c]}
   - name: mg2
     ders: [pv2, pv3]
     breakers:
       - {name: cb611, loads: ["611"]}
       - {name: cb652, loads: ["652"]}
-      - {name: cb671, loads: [{name: "671", kw: 1150}]}
+      - {name: cb671, weight: 10, loads: [{name: "671", kw: 1150}]}  # critical
       - {name: cb692, loads: ["692"]}
       - {name: cb675, loads: [675a, 675b, 675c]}

@@ -37,6 +37,11 @@
 # not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.
 #
 # Restored region: 4930 kW behind Line.2002200004991174_sw; 4203 kW behind breakers, 727 kW left on microgrid cores (behind no breaker).
+#
+# Priorities: every customer of this feeder is behind a split-phase service transformer, so the
+# service type singles out no critical facility; each microgrid's largest breaker section stands
+# in for one: it is critical and weighs 10 in the objective, every other load 1.
+# Critical: 759 kW of the 4203 kW behind breakers (18.1 %); `feeder.weights=uniform` weighs every load 1.
 name: ieee8500
 description: IEEE 8500-node feeder, ten networked microgrids, 77 breakers, 2400 kW PV
 master: 8500-Node/Master.dss
@@ -74,13 +79,13 @@ microgrids:
       - {name: cb_ln5565092-1, line: ln5565092-1}  # p827512: 15.3 kW, 1 loads
       - {name: cb_ln6896673-6, line: ln6896673-6}  # m3763624: 35.6 kW, 2 loads
       - {name: cb_ln5928545-1, line: ln5928545-1}  # p827511: 16.3 kW, 3 loads
-      - {name: cb_ln81354564-8, line: ln81354564-8}  # l3645810: 61.0 kW, 2 loads
+      - {name: cb_ln81354564-8, line: ln81354564-8, weight: 10}  # l3645810: 61.0 kW, 2 loads; critical: the microgrid's largest section
   # mg2: 375 kW behind 8 breakers; core of 60 buses from e206209 (305 kW on it), ties Line.v9111_48332_sw, Line.l9191_48332_sw, Line.ln4625680_sw
   - name: mg2
     ders: [pv2]
     breakers:
       - {name: cb_ln6991377-9, line: ln6991377-9}  # l3729297: 77.2 kW, 8 loads
-      - {name: cb_ln6991377-17, line: ln6991377-17}  # l3728037: 79.8 kW, 7 loads
+      - {name: cb_ln6991377-17, line: ln6991377-17, weight: 10}  # l3728037: 79.8 kW, 7 loads; critical: the microgrid's largest section
       - {name: cb_ln5958701-1, line: ln5958701-1}  # p827505: 27.5 kW, 3 loads
       - {name: cb_ln6259999-2, line: ln6259999-2}  # n1140524: 18.6 kW, 2 loads
       - {name: cb_ln5928544-2, line: ln5928544-2}  # n1137994: 44.8 kW, 5 loads
@@ -91,7 +96,7 @@ microgrids:
   - name: mg3
     ders: [pv3]
     breakers:
-      - {name: cb_ln6268990-3, line: ln6268990-3}  # n1136995: 50.9 kW, 3 loads
+      - {name: cb_ln6268990-3, line: ln6268990-3, weight: 10}  # n1136995: 50.9 kW, 3 loads; critical: the microgrid's largest section
       - {name: cb_ln8961800-2, line: ln8961800-2}  # l2766499: 40.7 kW, 2 loads
       - {name: cb_ln5774455-2, line: ln5774455-2}  # n1136999: 17.7 kW, 2 loads
       - {name: cb_ln5986926-2, line: ln5986926-2}  # n1144664: 20.3 kW, 1 loads
@@ -105,13 +110,13 @@ microgrids:
       - {name: cb_ln5682327-1, line: ln5682327-1}  # p901894: 63.0 kW, 9 loads
       - {name: cb_ln6900591-27, line: ln6900591-27}  # l3649300: 58.5 kW, 5 loads
       - {name: cb_ln6019479-1, line: ln6019479-1}  # p827536: 69.2 kW, 10 loads
-      - {name: cb_ln5772710-2, line: ln5772710-2}  # m1026925: 71.0 kW, 11 loads
+      - {name: cb_ln5772710-2, line: ln5772710-2, weight: 10}  # m1026925: 71.0 kW, 11 loads; critical: the microgrid's largest section
       - {name: cb_ln6260002-1, line: ln6260002-1}  # l2914324: 62.1 kW, 8 loads
   # mg5: 664 kW behind 10 breakers; core of 1 bus from e182732 (0 kW on it), ties Line.l9191_48332_sw
   - name: mg5
     ders: [pv5]
     breakers:
-      - {name: cb_ln5746548-1, line: ln5746548-1}  # m1026760: 86.8 kW, 9 loads
+      - {name: cb_ln5746548-1, line: ln5746548-1, weight: 10}  # m1026760: 86.8 kW, 9 loads; critical: the microgrid's largest section
       - {name: cb_ln5774470-2, line: ln5774470-2}  # m1026679: 83.4 kW, 13 loads
       - {name: cb_ln5650219-1, line: ln5650219-1}  # m1026706: 70.0 kW, 10 loads
       - {name: cb_ln6438273-2, line: ln6438273-2}  # n1140823: 33.9 kW, 3 loads
@@ -135,7 +140,7 @@ microgrids:
       - {name: cb_ln6392977-1, line: ln6392977-1}  # m1027087: 73.6 kW, 9 loads
       - {name: cb_ln5895775-1, line: ln5895775-1}  # m1027027: 50.9 kW, 4 loads
       - {name: cb_ln6077808-1, line: ln6077808-1}  # m1027071: 61.0 kW, 6 loads
-      - {name: cb_ln5803300-1, line: ln5803300-1}  # l2876812: 76.3 kW, 11 loads
+      - {name: cb_ln5803300-1, line: ln5803300-1, weight: 10}  # l2876812: 76.3 kW, 11 loads; critical: the microgrid's largest section
   # mg7: 540 kW behind 8 breakers; core of 1 bus from l3085398 (10 kW on it), ties Line.ln6138604-1
   - name: mg7
     ders: [pv7]
@@ -143,7 +148,7 @@ microgrids:
       - {name: cb_ln5653457-1, line: ln5653457-1}  # m1026891: 73.0 kW, 9 loads
       - {name: cb_ln6167754-2, line: ln6167754-2}  # n1147859: 75.9 kW, 9 loads
       - {name: cb_ln5852082-1, line: ln5852082-1}  # p859694: 61.0 kW, 4 loads
-      - {name: cb_ln5501004-1, line: ln5501004-1}  # m1009770: 87.2 kW, 13 loads
+      - {name: cb_ln5501004-1, line: ln5501004-1, weight: 10}  # m1009770: 87.2 kW, 13 loads; critical: the microgrid's largest section
       - {name: cb_ln6077771-1, line: ln6077771-1}  # l2954338: 46.7 kW, 7 loads
       - {name: cb_ln5744326-1, line: ln5744326-1}  # m1009838: 67.1 kW, 8 loads
       - {name: cb_ln6258429-1, line: ln6258429-1}  # m1026767: 61.2 kW, 8 loads
@@ -156,7 +161,7 @@ microgrids:
       - {name: cb_ln5898055-2, line: ln5898055-2}  # n1139255: 17.7 kW, 2 loads
       - {name: cb_l5397_48332_sw, line: l5397_48332_sw}  # e182722: 77.2 kW, 9 loads
       - {name: cb_ln6505944-3, line: ln6505944-3}  # m3036167: 85.6 kW, 10 loads
-      - {name: cb_ln5502530-1, line: ln5502530-1}  # l3066813: 90.5 kW, 11 loads
+      - {name: cb_ln5502530-1, line: ln5502530-1, weight: 10}  # l3066813: 90.5 kW, 11 loads; critical: the microgrid's largest section
       - {name: cb_ln6407748-2, line: ln6407748-2}  # m1047453: 80.8 kW, 9 loads
       - {name: cb_ln6411384-1, line: ln6411384-1}  # m1047471: 80.8 kW, 9 loads
   # mg9: 527 kW behind 9 breakers; core of 1 bus from m1047763 (0 kW on it), ties Line.ln6259989-1
@@ -164,7 +169,7 @@ microgrids:
     ders: [pv9]
     breakers:
       - {name: cb_ln6409775-3, line: ln6409775-3}  # n1136027: 60.3 kW, 9 loads
-      - {name: cb_ln5804798-3, line: ln5804798-3}  # m1047766: 72.0 kW, 8 loads
+      - {name: cb_ln5804798-3, line: ln5804798-3, weight: 10}  # m1047766: 72.0 kW, 8 loads; critical: the microgrid's largest section
       - {name: cb_ln5898058-2, line: ln5898058-2}  # m1047767: 50.6 kW, 6 loads
       - {name: cb_ln6077800-1, line: ln6077800-1}  # l2729427: 56.4 kW, 7 loads
       - {name: cb_ln5744353-1, line: ln5744353-1}  # l3160117: 58.4 kW, 7 loads
@@ -176,7 +181,7 @@ microgrids:
   - name: mg10
     ders: [pv10]
     breakers:
-      - {name: cb_ln6375549-6, line: ln6375549-6}  # n1138603: 83.9 kW, 6 loads
+      - {name: cb_ln6375549-6, line: ln6375549-6, weight: 10}  # n1138603: 83.9 kW, 6 loads; critical: the microgrid's largest section
       - {name: cb_ln5637597-1, line: ln5637597-1}  # m1069285: 72.4 kW, 5 loads
       - {name: cb_ln81037792-1, line: ln81037792-1}  # m1069328: 61.0 kW, 2 loads
       - {name: cb_ln81043320-3, line: ln81043320-3}  # l2951995: 30.5 kW, 1 loads

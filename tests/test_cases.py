@@ -17,6 +17,15 @@ PAPER = {  # Vu et al., Sec. III-B/C: microgrids, breakers per microgrid, DER kW
 }
 
 
+# Each microgrid's critical section (weight 10): the one holding its largest three-phase service;
+# IEEE8500 has none (split-phase service transformers only): each microgrid's largest section.
+CRITICAL = {
+    "ieee123": (["cb_l67", "cb_l47", "cb_l64"], 595.0),  # services at 76, 48, 65; mg3, mg4 have none
+    "ieee8500": (["cb_ln81354564-8", "cb_ln6991377-17", "cb_ln6268990-3", "cb_ln5772710-2", "cb_ln5746548-1",
+                  "cb_ln5803300-1", "cb_ln5501004-1", "cb_ln5502530-1", "cb_ln5804798-3", "cb_ln6375549-6"], 759.29),
+}
+
+
 @pytest.fixture(scope="module", params=["ieee123", "ieee8500"])
 def name(request):
     return request.param
@@ -44,6 +53,17 @@ def test_spec_sizes_match_the_paper(name, grids):
 
 def test_committed_spec_is_what_the_partition_tool_writes(name):
     assert spec_path(name).read_text() == render(build(name))
+
+
+def test_committed_case_carries_the_documented_critical_set(name, grids):
+    grid, (breakers, critical_kw) = grids["networked"], CRITICAL[name]
+    weight = dict(zip(grid.load_names, grid.load_weight))
+    per_breaker = [{weight[n] for n in loads} for loads in grid.breaker_loads]
+    assert [b for b, w in zip(grid.breaker_names, per_breaker) if w == {10.0}] == breakers
+    assert all(w == {1.0} for b, w in zip(grid.breaker_names, per_breaker) if b not in breakers)
+    assert float(grid.load_rated_kw[grid.load_weight > 1].sum()) == pytest.approx(critical_kw)
+    assert 0.1 < critical_kw / grid.controllable_kw < 0.3
+    assert {b.weight for b in load_spec(name).with_weights("uniform").breakers} == {1.0}
 
 
 def test_partition_keeps_ties_on_cores_and_ders_sized_to_load(name):

@@ -5,8 +5,10 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 
-from marl_restore.grid import RestorationGrid
+from marl_restore.grid import RestorationGrid, load_spec
+from marl_restore.grid.spec import spec_path
 from marl_restore.optimum import enumerate_optimum
 
 PAPER_STATE = (0, 1, 1, 0, 0, 0, 1, 0, 1)  # loads 645, 634, 671, 675: the paper's 2563 kW
@@ -42,7 +44,8 @@ def test_all_closed_is_infeasible_and_names_the_constraint(grid):
 def test_feasible_state_matches_direct_opendss_readings(grid):
     result = grid.evaluate_fresh(PAPER_STATE)
     assert result.feasible
-    assert result.restored_weighted == pytest.approx(170 + 400 + 1150 + 843)
+    assert result.restored_rated_kw == pytest.approx(170 + 400 + 1150 + 843)
+    assert result.restored_weighted == pytest.approx(170 + 10 * 400 + 10 * 1150 + 843)  # 634, 671 critical
     dss = grid.dss
     served = 0.0
     for name in grid.load_names:
@@ -88,7 +91,7 @@ def test_reset_restores_the_post_outage_state(grid):
         assert grid.dss.CktElement.IsOpen(1, 0)
 
 
-@pytest.mark.parametrize("coupling, weighted", [("networked", 2563.0), ("isolated", 2320.0)])
+@pytest.mark.parametrize("coupling, weighted", [("networked", 16513.0), ("isolated", 16270.0)])
 def test_enumeration_agrees_with_an_independent_check(coupling, weighted):
     found = enumerate_optimum(RestorationGrid("ieee13", coupling=coupling))
     best = found["best"]
@@ -96,11 +99,42 @@ def test_enumeration_agrees_with_an_independent_check(coupling, weighted):
     # Independent check: a fresh engine, no cache, every state with more load is infeasible.
     check = RestorationGrid("ieee13", coupling=coupling, cache_size=0)
     assert check.evaluate(best.state).feasible
-    rated = dict(zip(check.load_names, check.load_rated_kw))
-    per_breaker = [sum(rated[n] for n in loads) for loads in check.breaker_loads]
+    value = dict(zip(check.load_names, check.load_rated_kw * check.load_weight))
+    per_breaker = [sum(value[n] for n in loads) for loads in check.breaker_loads]
     for state in itertools.product((0, 1), repeat=9):
         if sum(k for k, s in zip(per_breaker, state) if s) > weighted + 1e-6:
             assert not check.evaluate(state).feasible, state
+
+
+def critical_breakers(grid: RestorationGrid) -> list[str]:
+    """Breakers whose loads weigh above 1, as the engine reads them."""
+    weight = dict(zip(grid.load_names, grid.load_weight))
+    return [b for b, loads in zip(grid.breaker_names, grid.breaker_loads) if any(weight[n] > 1 for n in loads)]
+
+
+def test_ieee13_carries_the_documented_critical_set(grid):
+    assert critical_breakers(grid) == ["cb634", "cb671"]  # each microgrid's largest three-phase service
+    assert set(grid.load_weight) == {1.0, 10.0}
+    assert float(grid.load_rated_kw[grid.load_weight > 1].sum()) == pytest.approx(400 + 1150)
+
+
+def test_weights_change_the_optimum(tmp_path, grid):
+    """Only the small load 652 (128 kW, left out of the unweighted optimum) is critical: the weighted
+    optimum restores it; weights=uniform gives the unweighted answer back."""
+    data = yaml.safe_load(spec_path("ieee13").read_text())
+    for mg in data["microgrids"]:
+        for b in mg["breakers"]:
+            b["weight"] = 10 if b["name"] == "cb652" else 1
+    path = tmp_path / "ieee13_652.yaml"
+    path.write_text(yaml.safe_dump(data))
+    weighted = enumerate_optimum(RestorationGrid(load_spec(path)))["best"]
+    uniform = enumerate_optimum(RestorationGrid(load_spec(path), weights="uniform"))["best"]
+    closed = {r: [b for b, s in zip(grid.breaker_names, r.state) if s] for r in (weighted, uniform)}
+    assert closed[uniform] == ["cb634", "cb671", "cb692", "cb675"]
+    assert uniform.restored_weighted == uniform.restored_rated_kw == pytest.approx(2563.0)
+    assert "cb652" in closed[weighted]
+    assert weighted.restored_weighted == pytest.approx(weighted.restored_rated_kw + 9 * 128)
+    assert weighted.restored_rated_kw < uniform.restored_rated_kw  # priority bought with kW
 
 
 def test_isolated_mode_splits_the_feeder(grid):

@@ -225,6 +225,6 @@ def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
     assert fast["env_cold"]["solves"] < naive["env_cold"]["solves"]
     assert results["speedup"]["env_cold_steps_per_s"] > 1
     opt = results["optimum"]
-    assert opt["milp_optimum_weighted"] == opt["enumeration_optimum_weighted"] == pytest.approx(2563.0)
+    assert opt["milp_optimum_weighted"] == opt["enumeration_optimum_weighted"] == pytest.approx(16513.0)
     assert results["speedup"]["optimum_seconds"] > 0
     assert "env steps/s, cold cache" in proc.stdout

@@ -21,6 +21,8 @@ Method (same for every feeder):
    split where it best halves, until the breaker budget is used. Loads left on a core are behind
    no breaker: they are not part of the restoration problem and stay de-energized.
 6. DER kW are shared out in proportion to each microgrid's controllable load (largest remainder).
+7. Priorities: in each microgrid the breaker section holding its largest three-phase service weighs
+   ``plan.critical_weight``, every other load 1 (see :func:`_mark_critical`).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class CasePlan:
     min_lateral_kw: float = 0.0
     kva_per_kw: float = 1.2
     der_step_kw: float = 10.0
+    critical_weight: float = 1.0  # weight of each microgrid's critical section (1: no priorities)
     bus_coords: str | None = None
     load_model: str = "constant_power"
     controls: dict = field(default_factory=dict)
@@ -81,6 +84,7 @@ class Topology:
     bus_phases: dict[str, int]
     bus_kv: dict[str, float]
     switches: set[str]  # existing switches and fused lines (preferred breaker and tie positions)
+    bus_load_phases: dict[str, set[int]]  # phases (nodes 1-3) the loads at each bus connect to
 
     def edge_of(self, element: str) -> tuple[str, str]:
         element = element.lower()
@@ -129,19 +133,20 @@ def read_topology(master: Path, fuses: Path | None = None) -> Topology:
     tree = nx.bfs_tree(graph, root)
     for u, v in tree.edges:
         tree.edges[u, v].update(graph.edges[u, v])
-    bus_kw, bus_loads = {}, {}
+    bus_kw, bus_loads, load_phases = {}, {}, {}
     for name in dss.Loads.AllNames():
         dss.Loads.Name(name)
         dss.Circuit.SetActiveElement(f"load.{name}")
         bus = dss.CktElement.BusNames()[0].split(".")[0].lower()
         bus_kw[bus] = bus_kw.get(bus, 0.0) + dss.Loads.kW()
         bus_loads.setdefault(bus, []).append(name)
+        load_phases.setdefault(bus, set()).update(n for n in dss.CktElement.NodeOrder() if 0 < n < 4)
     phases, kv = {}, {}
     for bus in tree.nodes:
         dss.Circuit.SetActiveBus(bus)
         phases[bus] = len([n for n in dss.Bus.Nodes() if n > 0])
         kv[bus] = dss.Bus.kVBase()
-    return Topology(tree, root, bus_kw, bus_loads, phases, kv, switches)
+    return Topology(tree, root, bus_kw, bus_loads, phases, kv, switches, load_phases)
 
 
 def subtree_kw(tree: nx.DiGraph, bus_kw: dict[str, float], root: str) -> dict[str, float]:
@@ -187,6 +192,8 @@ class Breaker:
     kw: float = 0.0
     n_loads: int = 0
     note: str = ""
+    service: tuple[float, str] = (0.0, "")  # largest three-phase service in the section: (kW, bus)
+    weight: float = 1.0
 
 
 @dataclass
@@ -214,6 +221,11 @@ class Case:
     microgrids: list[Microgrid]
     ties: list[str]
     region_kw: float
+    services: bool = False  # the region has three-phase services (else: critical = largest section)
+
+    @property
+    def critical_kw(self) -> float:
+        return math.fsum(b.kw for mg in self.microgrids for b in mg.breakers if b.weight > 1)
 
 
 def _region(topo: Topology, plan: CasePlan) -> tuple[str, set[str]]:
@@ -307,7 +319,8 @@ def partition(topo: Topology, plan: CasePlan) -> Case:
     _place_ders(topo, microgrids, owner)
     _place_breakers(topo, plan, microgrids)
     _size_ders(plan, microgrids)
-    return Case(plan, topo, microgrids, ties, math.fsum(topo.bus_kw.get(n, 0.0) for n in region))
+    services = _mark_critical(topo, plan, microgrids)
+    return Case(plan, topo, microgrids, ties, math.fsum(topo.bus_kw.get(n, 0.0) for n in region), services)
 
 
 def _place_ders(topo: Topology, microgrids: list[Microgrid], owner: dict[str, Microgrid]) -> None:
@@ -415,6 +428,25 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
         mg.breakers.sort(key=lambda b: (depth[b.child], b.element))
 
 
+def _mark_critical(topo: Topology, plan: CasePlan, microgrids: list[Microgrid]) -> bool:
+    """Each microgrid's critical section weighs ``plan.critical_weight``: the one holding its largest
+    three-phase service (a bus whose loads take all three phases), none in a microgrid without one.
+    On a feeder with no three-phase service at all (IEEE8500: every customer behind a split-phase
+    service transformer) each microgrid's largest section. Returns whether there were services."""
+    for mg in microgrids:
+        stops = {b.child for b in mg.breakers}
+        for b in mg.breakers:
+            buses = _section_kw(topo, mg, b.child, stops)[2]
+            b.service = max(((topo.bus_kw[n], n) for n in buses if topo.bus_load_phases.get(n, set()) == {1, 2, 3}),
+                            default=(0.0, ""))
+    services = any(b.service[0] > 0 for mg in microgrids for b in mg.breakers)
+    for mg in microgrids:
+        pick = max(mg.breakers, key=lambda b: (b.service if services else (b.kw, ""), b.element))
+        if plan.critical_weight != 1 and (pick.service[0] > 0 or not services):
+            pick.weight = plan.critical_weight
+    return services
+
+
 def _size_ders(plan: CasePlan, microgrids: list[Microgrid]) -> None:
     """Largest-remainder shares of plan.der_kw in steps of der_step_kw, in proportion to load."""
     step = plan.der_step_kw
@@ -446,7 +478,8 @@ def render(case: Case) -> str:
             "# not this file. Per breaker: the first bus behind it, the kW and number of loads in its section.",
             "#", f"# Restored region: {case.region_kw:.0f} kW behind {_element(plan.head)}; "
             f"{sum(mg.controllable_kw for mg in case.microgrids):.0f} kW behind breakers, "
-            f"{sum(mg.core_kw for mg in case.microgrids):.0f} kW left on microgrid cores (behind no breaker)."]
+            f"{sum(mg.core_kw for mg in case.microgrids):.0f} kW left on microgrid cores (behind no breaker).", "#"]
+    out += ["# " + line for line in _priorities_note(case)]
     out += [f"name: {plan.name}", f"description: {plan.description}", f"master: {plan.master}",
             f"load_model: {plan.load_model}"]
     if plan.bus_coords:
@@ -473,8 +506,33 @@ def render(case: Case) -> str:
         out += [f"  - name: {mg.name}", f"    ders: [pv{i + 1}]", "    breakers:"]
         for b in mg.breakers:
             line = b.element.split(".", 1)[1]
-            out.append(f"      - {{name: cb_{line}, line: {_q(line)}}}  # {b.child}: {b.kw:.1f} kW, {b.n_loads} loads")
+            weight, why = "", ""
+            if b.weight != 1:
+                weight = f", weight: {b.weight:g}"
+                why = (f"; critical: three-phase service at {b.service[1]} ({b.service[0]:.0f} kW)" if case.services
+                       else "; critical: the microgrid's largest section")
+            out.append(f"      - {{name: cb_{line}, line: {_q(line)}{weight}}}  # {b.child}: {b.kw:.1f} kW, "
+                       f"{b.n_loads} loads{why}")
     return "\n".join(out) + "\n"
+
+
+def _priorities_note(case: Case) -> list[str]:
+    weight = case.plan.critical_weight
+    if weight == 1:
+        return ["Priorities: every load weighs 1."]
+    if case.services:
+        rule = ["Priorities: in each microgrid the breaker section holding its largest three-phase service (a bus",
+                "whose loads take all three phases: hospitals, water and wastewater pumping and emergency",
+                f"services are supplied that way) is critical and weighs {weight:g} in the objective, every other",
+                "load 1. A microgrid with no three-phase service (single-phase laterals: homes and small shops)",
+                "has no critical section."]
+    else:
+        rule = ["Priorities: every customer of this feeder is behind a split-phase service transformer, so the",
+                "service type singles out no critical facility; each microgrid's largest breaker section stands",
+                f"in for one: it is critical and weighs {weight:g} in the objective, every other load 1."]
+    controllable = sum(mg.controllable_kw for mg in case.microgrids)
+    return rule + [f"Critical: {case.critical_kw:.0f} kW of the {controllable:.0f} kW behind breakers "
+                   f"({100 * case.critical_kw / controllable:.1f} %); `feeder.weights=uniform` weighs every load 1."]
 
 
 # ---------------------------------------------------------------------------------------------- plans
@@ -560,6 +618,7 @@ PLANS = {
                     MicrogridPlan("mg5", "line.sw2", 5)),
         controls={"regulator_taps": "neutral", "capacitors": "base_case"},
         limits={"voltage_pu": "[0.95, 1.05]", "line_rating": "normal", "transformer_rating": "normal"},
+        critical_weight=10,
         rationale=RATIONALE_123,
     ),
     "ieee8500": CasePlan(
@@ -573,6 +632,7 @@ PLANS = {
         min_lateral_kw=15.0,
         controls={"regulator_taps": "neutral", "capacitors": "open"},
         limits={"voltage_pu": "[0.95, 1.05]", "line_rating": "normal", "transformer_rating": "emergency"},
+        critical_weight=10,
         rationale=RATIONALE_8500,
     ),
 }

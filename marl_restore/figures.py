@@ -44,14 +44,14 @@ def sequence_csv(sequence: list[dict], path: Path) -> Path:
     return path
 
 
-def sequence_plot(sequence: list[dict], available_kw: float, optimum_weighted: float, path: Path,
+def sequence_plot(sequence: list[dict], available_kw: float, optimum_rated_kw: float, path: Path,
                   title: str) -> Path:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     steps = [0] + [r["step"] for r in sequence]
     served = [0.0] + [r["restored_kw"] for r in sequence]
     ax.step(steps, served, where="post", label="restored kW (OpenDSS)")
     ax.axhline(available_kw, color="tab:red", ls=":", label="DER capacity")
-    ax.axhline(optimum_weighted, color="k", ls="--", lw=1, label="verified optimum")
+    ax.axhline(optimum_rated_kw, color="k", ls="--", lw=1, label="verified optimum (rated kW)")
     for r in sequence:
         ax.annotate("\n".join(a for a in r["actions"].values() if a != "no-op"), (r["step"], r["restored_kw"]),
                     fontsize=6, textcoords="offset points", xytext=(2, -24))

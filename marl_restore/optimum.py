@@ -58,6 +58,8 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
         "feasible": best.feasible,  # False only when no state at all passes (nothing restorable)
         "available_kw": grid.available_kw,
         "controllable_kw": grid.controllable_kw,
+        "controllable_weighted": grid.controllable_weighted,
+        "critical_kw": float(grid.load_rated_kw[grid.load_weight > 1].sum()),  # rated kW weighing above 1
         "optimum_weighted": best.restored_weighted,
         "optimum_kw": best.restored_kw,
         "optimum_rated_kw": best.restored_rated_kw,
@@ -170,7 +172,9 @@ def optimum_task(cfg: DictConfig) -> dict:
     gap = f", bound {bound:.1f} (gap {100 * (bound - summary['optimum_weighted']) / bound:.2f}%)" if bound else ""
     rounds = f", {summary['milp_rounds']} MILP round(s)" if summary.get("milp_rounds") else ""
     print(f"{grid.spec.name} ({grid.spec.coupling}) optimum by {summary['method']}: "
+          f"{summary['optimum_weighted']:.1f} weighted of {summary['controllable_weighted']:.1f} | "
           f"{summary['optimum_rated_kw']:.1f} kW rated ({summary['optimum_kw']:.1f} kW served, "
-          f"{summary['optimum_pct_of_generation']:.2f}% of {summary['available_kw']:.0f} kW){gap}{rounds}, "
+          f"{summary['optimum_pct_of_generation']:.2f}% of {summary['available_kw']:.0f} kW; "
+          f"{summary['critical_kw']:.0f} kW critical){gap}{rounds}, "
           f"closed: {', '.join(summary['closed_breakers']) or 'none'}")
     return summary

@@ -143,6 +143,7 @@ def train_task(cfg: DictConfig) -> dict:
         "seed": cfg.seed, "agents": len(agents), "masked": env.masked, "single_agent": env.single_agent,
         "method": optimum["method"], "available_kw": grid.available_kw,
         "optimum_weighted": optimum["optimum_weighted"], "optimum_kw": optimum["optimum_kw"],
+        "optimum_rated_kw": optimum["optimum_rated_kw"],
         "optimum_pct_of_generation": optimum["optimum_pct_of_generation"],
         "optimum_closed_breakers": optimum["closed_breakers"], "status": "running", "episodes": 0,
     }
@@ -241,7 +242,7 @@ def train_task(cfg: DictConfig) -> dict:
         artifacts = [out / "config.yaml", out / "results.json",
                      training_curve(history, optimum["optimum_weighted"], out / "training_curve.png", title),
                      sequence_csv(results["sequence"], out / "sequence.csv"),
-                     sequence_plot(results["sequence"], grid.available_kw, optimum["optimum_weighted"],
+                     sequence_plot(results["sequence"], grid.available_kw, optimum["optimum_rated_kw"],
                                    out / "sequence.png", title)]
         for path in artifacts:
             tracker.artifact(path)
@@ -249,9 +250,10 @@ def train_task(cfg: DictConfig) -> dict:
         tracker.artifact(out / "policy", "policy")
         tracker.log_final(results)
         tracker.set_tags({"status": "complete"})
-    print(f"{name}: restored {results['restored_rated_kw']:.1f} kW rated "
+    print(f"{name}: restored {results['restored_weighted']:.1f} weighted | {results['restored_rated_kw']:.1f} kW rated "
           f"({results['restored_pct_of_generation']:.2f}% of {grid.available_kw:.0f} kW), "
-          f"verified optimum {optimum['optimum_weighted']:.1f} ({optimum['method']}), "
+          f"verified optimum {optimum['optimum_weighted']:.1f} weighted | {optimum['optimum_rated_kw']:.1f} kW rated "
+          f"({optimum['method']}), "
           f"gap {results['optimality_gap']:.4f}, violations train/eval {violations_train}/"
           f"{results['violations_eval']}, {results['train_seconds']:.1f} s")
     return results

@@ -14,7 +14,8 @@ from marl_restore.loops.check import check_task, read_plan
 
 
 def config(feeder: str, plan) -> OmegaConf:
-    return OmegaConf.create({"feeder": {"spec": feeder, "coupling": None, "der_rating": None, "cache_size": 0},
+    return OmegaConf.create({"feeder": {"spec": feeder, "coupling": None, "der_rating": None, "weights": "spec",
+                                        "cache_size": 0},
                              "feeders": {"root": None, "verify": True}, "plan": str(plan)})
 
 

@@ -72,11 +72,12 @@ class RestorationGrid:
 
     def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,
                  verify_feeders: bool = True, coupling: str | None = None, der_rating: str | None = None,
-                 cache_size: int = 1 << 16, budget_screen: bool = True):
-        """``coupling``, ``der_rating``: override the spec's (None keeps it). ``cache_size=0`` turns every
-        cache off (each call solves); ``budget_screen=False`` makes every feasibility check a power flow
+                 weights: str = "spec", cache_size: int = 1 << 16, budget_screen: bool = True):
+        """``coupling``, ``der_rating``: override the spec's (None keeps it); ``weights``: ``spec`` (the
+        spec's load priorities) or ``uniform`` (every load weighs 1). ``cache_size=0`` turns every cache
+        off (each call solves); ``budget_screen=False`` makes every feasibility check a power flow
         (``within_budget`` always True): both for benchmarks."""
-        spec = spec if isinstance(spec, FeederSpec) else load_spec(spec)
+        spec = (spec if isinstance(spec, FeederSpec) else load_spec(spec)).with_weights(weights)
         self.budget_screen = bool(budget_screen)
         spec = spec.with_coupling(coupling) if coupling else spec
         self.spec = spec.with_der_rating(der_rating) if der_rating else spec

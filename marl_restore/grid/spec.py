@@ -21,6 +21,7 @@ DER_MODES = ("grid_forming", "pq")
 LOAD_MODELS = ("constant_power", "stock")
 REGULATOR_TAPS = ("base_case", "neutral")
 CAPACITOR_STATES = ("base_case", "open", "closed")
+WEIGHT_MODES = ("spec", "uniform")  # spec: the priority weights as written; uniform: every load weighs 1
 
 
 class SpecError(ValueError):
@@ -112,6 +113,18 @@ class FeederSpec:
         if der_rating not in DER_RATINGS:
             raise SpecError(f"{self.source}: limits.der_rating: '{der_rating}' is not one of {list(DER_RATINGS)}")
         return dataclasses.replace(self, limits=dataclasses.replace(self.limits, der_rating=der_rating))
+
+    def with_weights(self, weights: str) -> "FeederSpec":
+        """``spec``: the priority weights as written; ``uniform``: every load weighs 1 (unweighted objective)."""
+        if _choice("weights", weights, WEIGHT_MODES) == "spec":
+            return self
+
+        def one(b: BreakerSpec) -> BreakerSpec:
+            loads = tuple(dataclasses.replace(ld, weight=1.0) for ld in b.loads)
+            return dataclasses.replace(b, weight=1.0, loads=loads)
+
+        return dataclasses.replace(self, microgrids=tuple(
+            dataclasses.replace(mg, breakers=tuple(one(b) for b in mg.breakers)) for mg in self.microgrids))
 
 
 def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset()) -> dict:

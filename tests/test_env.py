@@ -136,7 +136,7 @@ def test_masked_random_play_never_leaves_the_feasible_set(envs, reference, data,
             assert joint_ok
         if joint_ok:
             assert now == proposed
-            assert nxt["reward"].item() == pytest.approx(fresh.restored_weighted / env.grid.controllable_kw, rel=1e-6)
+            assert nxt["reward"].item() == pytest.approx(fresh.restored_weighted / env.grid.total_weighted, rel=1e-6)
         else:
             assert now == state and nxt["reward"].item() == env.penalty
         td = step_mdp(td)

@@ -15,6 +15,9 @@ At the root: the shared ``reward``, ``done``/``terminated``/``truncated``, and p
 step's joint action broke a constraint), ``violation_count`` (in this episode) and
 ``breaker_state`` (the full state; for logging and the repair step, not for the agents).
 
+The reward is the paper's normalized one: restored weighted load over the case's total weighted load
+(within [0, 1] with priorities and always-on core loads; with unit weights and no core loads, the
+paper's sum of restored P_ij over sum of P_ij).
 A joint action that breaks a constraint is rolled back and rewarded with ``penalty`` (the paper's
 M) in both modes, so the grid never stays in a violating state; with ``end_on_violation`` the
 episode also terminates. Episodes start from the post-outage state and are truncated after
@@ -245,7 +248,7 @@ class RestorationEnv(EnvBase):
             reward = self.penalty
         else:
             self._state, self._result = nxt, result
-            reward = result.restored_weighted / self.grid.controllable_kw
+            reward = result.restored_weighted / self.grid.total_weighted
         self._t += 1
         terminated = violation and self.end_on_violation
         truncated = self._t >= self.horizon

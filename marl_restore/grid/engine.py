@@ -432,6 +432,11 @@ class RestorationGrid:
         return float((self.load_rated_kw * self.load_weight)[~self.load_always_on].sum())
 
     @property
+    def total_weighted(self) -> float:
+        """Weighted load of every load in the restoration (controllable and always on)."""
+        return float((self.load_rated_kw * self.load_weight).sum())
+
+    @property
     def always_on_kw(self) -> float:
         """Rated kW on microgrid cores: energized from the first step, behind no breaker."""
         return float(self.load_rated_kw[self.load_always_on].sum())

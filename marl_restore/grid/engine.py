@@ -480,6 +480,11 @@ class RestorationGrid:
                 del members[k]
         return island_of, members, reference
 
+    def energized_sections(self, state) -> set[int]:
+        """Sections in an island with a grid-forming DER."""
+        island_of, members, _ = self._energized_islands(state)
+        return set(np.flatnonzero(np.isin(island_of, list(members))).tolist())
+
     def canonical(self, state) -> tuple[int, ...]:
         """The same power flow with every closed breaker outside an energized island shown open.
 

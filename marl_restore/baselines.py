@@ -1,0 +1,88 @@
+"""Baselines beside the learned policy, on the same grid and the same checks.
+
+``greedy_plan``: the centralized look-ahead greedy. A move closes a dead section's breaker together
+with every open breaker on its path to an energized island (so load behind nested breakers is seen);
+moves are ranked by weighted gain per kW of rated load added (ties: the larger gain, then fewer
+breakers), and the best one that keeps the grid feasible (cached power flow, budget screen first) is
+taken, until none is. Executed as a switching sequence: a move's breakers close farthest first, so
+every close but the last switches a dead section and the grid only ever passes through the states
+the greedy checked.
+"""
+
+from __future__ import annotations
+
+import time
+
+import networkx as nx
+import numpy as np
+
+from .grid import RestorationGrid
+
+
+def _section_graph(grid: RestorationGrid) -> nx.Graph:
+    graph = nx.Graph()
+    graph.add_nodes_from(range(grid.n_sections))
+    for b, (u, v) in enumerate(grid.breaker_sections):
+        graph.add_edge(u, v, breaker=b)
+    return graph
+
+
+def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value: np.ndarray,
+           kw: np.ndarray, forbidden: frozenset[int]) -> list[tuple[float, float, list[int]]]:
+    """(gain per kW, gain, breakers from the energized island outwards) for every dead section that
+    open, allowed breakers can connect to an energized island."""
+    energized = grid.energized_sections(state)
+    parent = {}  # BFS over open breakers from the energized sections: section -> (previous, breaker)
+    frontier = list(energized)
+    while frontier:
+        nxt = []
+        for s in frontier:
+            for t in graph[s]:
+                b = graph.edges[s, t]["breaker"]
+                if t in energized or t in parent or state[b] or b in forbidden:
+                    continue
+                parent[t] = (s, b)
+                nxt.append(t)
+        frontier = nxt
+    moves = []
+    for t in parent:
+        path, sections, s = [], [], t
+        while s not in energized:
+            sections.append(s)
+            s, b = parent[s]
+            path.append(b)
+        gain, added = float(value[sections].sum()), float(kw[sections].sum())
+        if gain > 0:
+            moves.append((gain / added if added > 0 else np.inf, gain, path[::-1]))
+    return moves
+
+
+def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] = frozenset()) -> dict:
+    """The look-ahead greedy from the post-outage state. ``forbidden``: breakers that may not close."""
+    start = time.perf_counter()
+    graph = _section_graph(grid)
+    per_load = grid.load_rated_kw * grid.load_weight
+    value = np.bincount(grid.load_section, weights=per_load, minlength=grid.n_sections)
+    kw = np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
+    state = grid.post_outage_state
+    sequence, checks = [], 0
+    while True:
+        moves = sorted(_moves(grid, graph, state, value, kw, forbidden), key=lambda m: (-m[0], -m[1], len(m[2])))
+        for _, _, path in moves:
+            nxt = list(state)
+            for b in path:
+                nxt[b] = 1
+            checks += 1
+            if grid.is_feasible(nxt):
+                for b in reversed(path):  # farthest first: only the last close energizes anything
+                    step = list(sequence[-1] if sequence else state)
+                    step[b] = 1
+                    sequence.append(tuple(step))
+                state = tuple(nxt)
+                break
+        else:
+            break
+    result = grid.evaluate(state)
+    return {"policy": "greedy", "state": list(state), "sequence": [list(s) for s in sequence],
+            "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
+            "restored_kw": result.restored_kw, "checks": checks, "seconds": time.perf_counter() - start}

@@ -1,0 +1,39 @@
+"""Baselines on the real OpenDSS cases: the look-ahead greedy."""
+
+import pytest
+
+from marl_restore.baselines import greedy_plan
+from marl_restore.grid import RestorationGrid
+from marl_restore.optimum import enumerate_optimum
+
+
+def test_greedy_executes_only_checked_states_and_stays_below_the_optimum():
+    grid = RestorationGrid("ieee13")
+    plan = greedy_plan(grid)
+    check = RestorationGrid("ieee13", cache_size=0)
+    previous = grid.post_outage_state
+    for state in map(tuple, plan["sequence"]):  # one close per step, each state fresh-checked
+        assert sum(a != b for a, b in zip(state, previous)) == 1 and check.evaluate(state).feasible
+        previous = state
+    assert list(previous) == plan["state"]
+    optimum = enumerate_optimum(grid)["best"].restored_weighted
+    assert 0.95 * optimum < plan["restored_weighted"] <= optimum
+
+
+def test_greedy_sees_load_behind_nested_breakers():
+    """On IEEE123 some sections hang behind other breakers: the look-ahead closes the whole path."""
+    grid = RestorationGrid("ieee123")
+    plan = greedy_plan(grid)
+    closed = [b for b, s in zip(grid.breaker_sections, plan["state"]) if s]
+    cores = grid.energized_sections(grid.post_outage_state)
+    assert any(u not in cores for u, _ in closed)  # a breaker whose upstream side was dead at the start
+    assert grid.evaluate_fresh(plan["state"]).feasible
+
+
+def test_forbidden_breakers_stay_open():
+    grid = RestorationGrid("ieee13")
+    free = greedy_plan(grid)
+    first = next(b for b, s in enumerate(free["state"]) if s)
+    plan = greedy_plan(grid, forbidden=frozenset({first}))
+    assert plan["state"][first] == 0 and all(s[first] == 0 for s in plan["sequence"])
+    assert grid.is_feasible(plan["state"]) and plan["restored_weighted"] > 0

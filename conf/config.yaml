@@ -3,6 +3,7 @@
 #   python -m marl_restore task=optimum feeder=ieee123
 #   python -m marl_restore +experiment=ieee13_masked
 defaults:
+  - schema           # types, ranges and choices of every key: marl_restore/config.py
   - _self_
   - feeder: ieee13
   - env: default
@@ -20,6 +21,8 @@ train:
   eps_decay: 0.03
   warmup_frames: 64    # transitions in each buffer before the first gradient step
   updates_per_episode: 10   # gradient steps per agent after each collected episode
+  repair: true         # the paper's joint-action repair during (masked) training
+  exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
   keep_best: true      # execute the best-checked policy (most restored, no violation), not the last
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)

@@ -7,6 +7,14 @@ from omegaconf import DictConfig
 
 from .errors import UserError
 
+HYDRA_FLAGS = ("-m", "--multirun", "--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--shell-completion",
+               "-sc", "--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--version", "--resolve")
+
+
+def fail(exc: BaseException) -> None:
+    print(f"error: {exc}", file=sys.stderr)
+    sys.exit(2)
+
 
 @hydra.main(version_base="1.3", config_path="pkg://marl_restore.conf", config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
@@ -15,11 +23,18 @@ def _hydra_main(cfg: DictConfig) -> None:
     try:
         run_task(cfg)
     except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        fail(exc)
 
 
 def main() -> None:
+    args = sys.argv[1:]
+    if not any(a in HYDRA_FLAGS or a.split("=")[0] in HYDRA_FLAGS for a in args):
+        from .config import compose
+
+        try:  # a bad key or value is one line, before Hydra sets anything up
+            compose(args)
+        except UserError as exc:
+            fail(exc)
     _hydra_main()
 
 

@@ -1,54 +1,41 @@
-"""Objects built from the Hydra config, shared by every task."""
+"""Objects built from the typed config (:class:`marl_restore.config.Config`), shared by every task."""
 
 from __future__ import annotations
 
 import functools
 
-from omegaconf import DictConfig, OmegaConf
-
-from .errors import ConfigError
+from .config import Config, EnvConfig, FeederConfig, FeedersConfig
 from .grid import RestorationGrid
-from .grid.spec import WEIGHT_MODES
 
 
-def make_grid(cfg: DictConfig, **overrides) -> RestorationGrid:
+def make_grid(cfg: Config, **overrides) -> RestorationGrid:
     """The grid of ``cfg.feeder``; ``overrides``: other ``RestorationGrid`` keywords (the benchmark's)."""
-    if cfg.feeder.weights not in WEIGHT_MODES:
-        raise ConfigError(f"feeder.weights: '{cfg.feeder.weights}' is not one of {list(WEIGHT_MODES)}")
-    kwargs = {"feeders_root": cfg.feeders.root, "verify_feeders": cfg.feeders.verify,
-              "coupling": cfg.feeder.coupling, "der_rating": cfg.feeder.der_rating, "cache_size": cfg.feeder.cache_size,
-              "weights": cfg.feeder.weights}
-    return RestorationGrid(cfg.feeder.spec, **{**kwargs, **overrides})
+    return _grid(cfg.feeder, cfg.feeders, **overrides)
 
 
-ENV_KEYS = ("horizon", "masked", "single_agent", "noop", "penalty", "end_on_violation", "mask_check")
+def _grid(feeder: FeederConfig, feeders: FeedersConfig, **overrides) -> RestorationGrid:
+    kwargs = {"feeders_root": feeders.root, "verify_feeders": feeders.verify, "coupling": feeder.coupling,
+              "der_rating": feeder.der_rating, "weights": feeder.weights, "cache_size": feeder.cache_size}
+    return RestorationGrid(feeder.spec, **{**kwargs, **overrides})
 
 
-def _env_kwargs(env_cfg: dict) -> dict:
-    unknown = sorted(set(env_cfg) - set(ENV_KEYS))
-    if unknown:
-        raise ConfigError(f"env.{unknown[0]}: unknown key (known: {', '.join(ENV_KEYS)})")
-    return dict(env_cfg)
-
-
-def _env_from_config(cfg: dict):
+def _env(feeder: FeederConfig, feeders: FeedersConfig, env: EnvConfig):
     """Top-level (hence picklable) builder used by :func:`env_factory`."""
     from .env import RestorationEnv
 
-    return RestorationEnv(make_grid(OmegaConf.create(cfg)), **_env_kwargs(cfg["env"]))
+    return RestorationEnv(_grid(feeder, feeders), env)
 
 
-def env_factory(cfg: DictConfig):
+def env_factory(cfg: Config):
     """A picklable no-argument callable that builds the env: for SerialEnv, ParallelEnv and collectors."""
-    plain = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("feeder", "feeders", "env")}
-    return functools.partial(_env_from_config, plain)
+    return functools.partial(_env, cfg.feeder, cfg.feeders, cfg.env)
 
 
-def make_env(cfg: DictConfig, grid: RestorationGrid | None = None):
+def make_env(cfg: Config, grid: RestorationGrid | None = None):
     """The restoration env of ``cfg.feeder`` / ``cfg.feeders`` / ``cfg.env``, with its own OpenDSS engine
     (or on ``grid``, one built with other options)."""
     if grid is None:
         return env_factory(cfg)()
     from .env import RestorationEnv
 
-    return RestorationEnv(grid, **_env_kwargs(OmegaConf.to_container(cfg.env, resolve=True)))
+    return RestorationEnv(grid, cfg.env)

@@ -144,19 +144,13 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
     return path
 
 
-MAP_STATES = ("optimum", "post_outage", "none")
-
-
 def feeder_map_task(cfg) -> dict:
     """``task=feeder_map``: the case's map (``map.state``: the verified optimum, the post-outage
     state, or the layout only) as feeder_map.png in the run directory."""
     from .build import make_grid
-    from .errors import ConfigError
     from .results import run_dir
 
-    which = cfg.get("map", {}).get("state", "optimum")
-    if which not in MAP_STATES:
-        raise ConfigError(f"map.state: '{which}' is not one of {list(MAP_STATES)}")
+    which = cfg.map.state
     grid = make_grid(cfg)
     state, extra = None, {}
     if which == "optimum":

@@ -18,9 +18,8 @@ import time
 from importlib.metadata import version
 from pathlib import Path, PurePosixPath
 
-from omegaconf import DictConfig
-
 from .build import make_grid
+from .config import Config
 from .errors import ConfigError
 from .grid import RestorationGrid
 from .grid.feeders import default_cache_dir, file_digests, manifest_files
@@ -223,14 +222,13 @@ def _plain(value):
     return value
 
 
-def optimum_from_config(grid: RestorationGrid, cfg: DictConfig) -> dict:
+def optimum_from_config(grid: RestorationGrid, cfg: Config) -> dict:
     """The optimum with the ``optimum`` config section's method and MILP options."""
     opt = cfg.optimum
-    return solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.get("method", "auto"),
-                         dict(opt.get("milp") or {}))
+    return solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.method, dataclasses.asdict(opt.milp))
 
 
-def optimum_task(cfg: DictConfig) -> dict:
+def optimum_task(cfg: Config) -> dict:
     grid = make_grid(cfg)
     start = time.perf_counter()
     summary = optimum_from_config(grid, cfg)

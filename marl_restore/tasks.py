@@ -6,11 +6,12 @@ import sys
 
 from omegaconf import DictConfig
 
+from .config import Config, typed
 from .errors import ConfigError
 from .results import write_results
 
 
-def _fetch_feeders(cfg: DictConfig) -> dict:
+def _fetch_feeders(cfg: Config) -> dict:
     from .grid.feeders import FEEDER_DIRS, fetch, feeder_root
 
     root = fetch(feeder_root(cfg.feeders.root))
@@ -18,37 +19,37 @@ def _fetch_feeders(cfg: DictConfig) -> dict:
     return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}
 
 
-def _optimum(cfg: DictConfig) -> dict:
+def _optimum(cfg: Config) -> dict:
     from .optimum import optimum_task
 
     return optimum_task(cfg)
 
 
-def _train(cfg: DictConfig) -> dict:
+def _train(cfg: Config) -> dict:
     from .loops.train import train_task
 
     return train_task(cfg)
 
 
-def _benchmark(cfg: DictConfig) -> dict:
+def _benchmark(cfg: Config) -> dict:
     from .loops.benchmark import benchmark_task
 
     return benchmark_task(cfg)
 
 
-def _report(cfg: DictConfig) -> dict:
+def _report(cfg: Config) -> dict:
     from .loops.report import report_task
 
     return report_task(cfg)
 
 
-def _check(cfg: DictConfig) -> dict:
+def _check(cfg: Config) -> dict:
     from .loops.check import check_task
 
     return check_task(cfg)
 
 
-def _feeder_map(cfg: DictConfig) -> dict:
+def _feeder_map(cfg: Config) -> dict:
     from .maps import feeder_map_task
 
     return feeder_map_task(cfg)
@@ -59,7 +60,9 @@ TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, 
          "check": _check}
 
 
-def run_task(cfg: DictConfig) -> dict:
+def run_task(composed: DictConfig) -> dict:
+    """The task of the composed Hydra config, which gets its typed, validated form."""
+    cfg = typed(composed)
     if cfg.task not in TASKS:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
     results = TASKS[cfg.task](cfg)

@@ -8,6 +8,7 @@ per-episode metrics are buffered and sent with ``MlflowClient.log_batch``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import math
 import os
@@ -17,17 +18,18 @@ from pathlib import Path
 import mlflow
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
-from omegaconf import DictConfig, OmegaConf
+
+from .config import Config
 
 MAX_BATCH = 1000  # MLflow's limit of metrics per log_batch call
 
 
-def tracking_uri(cfg: DictConfig | None = None) -> str:
-    uri = (cfg.tracking.uri if cfg is not None and "tracking" in cfg else None) or os.environ.get("MLFLOW_TRACKING_URI")
+def tracking_uri(cfg: Config | None = None) -> str:
+    uri = (cfg.tracking.uri if cfg is not None else None) or os.environ.get("MLFLOW_TRACKING_URI")
     return uri or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
 
 
-def flatten(cfg: DictConfig) -> dict[str, str]:
+def flatten(cfg: Config) -> dict[str, str]:
     out = {}
 
     def walk(prefix, node):
@@ -37,7 +39,7 @@ def flatten(cfg: DictConfig) -> dict[str, str]:
         else:
             out[prefix] = str(node)[:6000]
 
-    walk("", OmegaConf.to_container(cfg, resolve=True))
+    walk("", dataclasses.asdict(cfg))
     return out
 
 
@@ -60,7 +62,7 @@ def store_lock(uri: str):
 class Tracker:
     """A run in the MLflow store. Use as a context manager: failed runs end FAILED, interrupts KILLED."""
 
-    def __init__(self, cfg: DictConfig, experiment: str, run_name: str, tags: dict[str, str]):
+    def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str]):
         self.uri = tracking_uri(cfg)
         with store_lock(self.uri):
             self.client = MlflowClient(tracking_uri=self.uri)

@@ -6,17 +6,11 @@ import sys
 
 import numpy as np
 import pytest
-from omegaconf import OmegaConf
+from marl_restore.config import compose
 
 from marl_restore.errors import ConfigError
 from marl_restore.grid import RestorationGrid
 from marl_restore.loops.check import check_task, read_plan
-
-
-def config(feeder: str, plan) -> OmegaConf:
-    return OmegaConf.create({"feeder": {"spec": feeder, "coupling": None, "der_rating": None, "weights": "spec",
-                                        "cache_size": 0},
-                             "feeders": {"root": None, "verify": True}, "plan": str(plan)})
 
 
 def test_check_agrees_with_the_engine_on_random_states(tmp_path):
@@ -26,7 +20,7 @@ def test_check_agrees_with_the_engine_on_random_states(tmp_path):
     named = [b for b, s in zip(grid.breaker_names, states[0]) if s]
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps(states + [named]))
-    out = check_task(config("ieee123", plan))
+    out = check_task(compose(["feeder=ieee123", f"plan={plan}", "feeder.cache_size=0"]))
     assert len(out["states"]) == 6 and out["states"][5]["state"] == states[0]
     for row, state in zip(out["states"], states + [states[0]]):
         truth = grid.evaluate_fresh(state)

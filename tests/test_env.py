@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from hydra import compose, initialize_config_module
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs import ParallelEnv, SerialEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from marl_restore.build import env_factory, make_env
+from marl_restore.config import compose
 from marl_restore.env import RestorationEnv
 from marl_restore.errors import ConfigError
 from marl_restore.grid import RestorationGrid, SpecError, parse_spec
@@ -257,18 +257,15 @@ def test_batched_envs_match_a_single_env(batched):
 
 
 def test_hydra_config_builds_picklable_factory():
-    with initialize_config_module("marl_restore.conf", version_base="1.3"):
-        cfg = compose("config", overrides=["env.single_agent=true", "env.horizon=3", "env.penalty=-5"])
-        factory = pickle.loads(pickle.dumps(env_factory(cfg)))
-        env = factory()
-        assert env.group_names == ["central"] and env.horizon == 3 and env.penalty == -5.0
-        assert make_env(cfg).rollout(10).shape == (3,)
-        with pytest.raises(ConfigError, match="env.bogus"):
-            make_env(compose("config", overrides=["+env.bogus=1"]))
-        with pytest.raises(ConfigError, match="env.horizon"):
-            make_env(compose("config", overrides=["env.horizon=0"]))
-        with pytest.raises(ConfigError, match="env.masked"):
-            make_env(compose("config", overrides=["env.masked=maybe"]))
+    cfg = compose(["env.single_agent=true", "env.horizon=3", "env.penalty=-5"])
+    factory = pickle.loads(pickle.dumps(env_factory(cfg)))
+    env = factory()
+    assert env.group_names == ["central"] and env.horizon == 3 and env.penalty == -5.0
+    assert make_env(cfg).rollout(10).shape == (3,)
+    for override, key in (("+env.bogus=1", "env.bogus"), ("env.horizon=0", "env.horizon"),
+                          ("env.masked=maybe", "env.masked"), ("env.penalty=5", "env.penalty")):
+        with pytest.raises(ConfigError, match=key):
+            compose([override])
 
 
 def test_reserved_group_name_is_a_spec_error():

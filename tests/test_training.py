@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from mlflow.tracking import MlflowClient
 from tensordict import TensorDict
 
-from marl_restore.agents import DQNConfig, JointEpsilonGreedy, epsilon, make_agents
+from marl_restore.agents import JointEpsilonGreedy, epsilon, make_agents
+from marl_restore.config import AgentConfig, group_defaults
 from marl_restore.env import RestorationEnv
 from marl_restore.loops.train import stay_action
 
@@ -128,7 +129,7 @@ def test_training_run_is_tracked_in_mlflow(short_run):
 
 def test_checkpoint_restores_the_training_state(short_run):
     env = RestorationEnv("ieee13")
-    agents = make_agents(env, DQNConfig())
+    agents = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
     for agent in agents:
         agent.load(short_run / "run" / "checkpoints" / f"{agent.name}.pt")
         assert agent.optimizer.state_dict()["state"]  # Adam moments came back too
@@ -144,7 +145,7 @@ def test_policy_reloads_to_the_same_greedy_actions(short_run):
     results = json.loads((short_run / "run" / "results.json").read_text())
     env = RestorationEnv("ieee13")
     torch.manual_seed(123)
-    reloaded, fresh = make_agents(env, DQNConfig()), make_agents(env, DQNConfig())
+    reloaded, fresh = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml")), make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
     for agent in reloaded:
         agent.load_policy(short_run / "run" / "policy" / f"{agent.name}.pt")
     replay = decentralized_rollout(env, reloaded)
@@ -184,8 +185,8 @@ def test_bad_training_config_is_one_line(tmp_path):
 
 
 def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
-    code = ("import sys; from omegaconf import OmegaConf; from marl_restore.tracking import Tracker\n"
-            f"cfg = OmegaConf.create({{'tracking': {{'uri': 'sqlite:///{tmp_path}/mlflow.db'}}}})\n"
+    code = ("import sys; from marl_restore.config import compose; from marl_restore.tracking import Tracker\n"
+            f"cfg = compose(['tracking.uri=sqlite:///{tmp_path}/mlflow.db'])\n"
             "with Tracker(cfg, 'ieee13', 'job' + sys.argv[1], {}) as t:\n    t.log({'x': 1.0}, 1)\n")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(i)], stderr=subprocess.PIPE, text=True)
              for i in range(3)]

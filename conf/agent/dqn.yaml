@@ -1,4 +1,4 @@
-# Independent DQN per agent (marl_restore.agents.DQNConfig mirrors these keys).
+# Independent DQN per agent (types and ranges: marl_restore.config.AgentConfig).
 hidden: [64, 64]       # MLP hidden layer sizes
 lr: 1.0e-3             # Adam learning rate
 gamma: 0.9             # discount
@@ -10,5 +10,3 @@ target_update: hard    # hard: copy every k_max optimizer steps (the paper) | so
 k_max: 100
 tau: 0.01              # soft update rate
 grad_clip: 10.0
-repair: true           # the paper's joint-action repair during (masked) training
-exploration: per_agent # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all

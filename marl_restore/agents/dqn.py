@@ -6,7 +6,6 @@ network, optional double DQN), ``HardUpdate``/``SoftUpdate``, ``TensorDictReplay
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -16,38 +15,13 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
-from ..errors import ConfigError
-
-
-@dataclass
-class DQNConfig:
-    """Mirrors ``conf/agent/dqn.yaml``."""
-
-    hidden: list[int] = field(default_factory=lambda: [64, 64])
-    lr: float = 1e-3
-    gamma: float = 0.9
-    double_dqn: bool = True
-    loss_function: str = "l2"
-    buffer_size: int = 20000
-    batch_size: int = 64
-    target_update: str = "hard"  # hard: copy every k_max optimizer steps (the paper); soft: Polyak tau
-    k_max: int = 100
-    tau: float = 0.01
-    grad_clip: float = 10.0
-    repair: bool = True  # the paper's joint-action repair during training
-    exploration: str = "per_agent"  # per_agent: each agent draws its own eps_i | joint: one draw
-
-    def __post_init__(self):
-        if self.target_update not in ("hard", "soft"):
-            raise ConfigError(f"agent.target_update: '{self.target_update}' is not one of ['hard', 'soft']")
-        if self.k_max < 1 or self.batch_size < 1 or self.buffer_size < self.batch_size:
-            raise ConfigError("agent: k_max and batch_size must be >= 1 and buffer_size >= batch_size")
+from ..config import AgentConfig
 
 
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
-    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: DQNConfig):
+    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig):
         self.name, self.cfg = name, cfg
         self.obs_key, self.mask_key = (name, "observation"), (name, "action_mask")
         self.action_key, self.value_key = (name, "action"), (name, "action_value")
@@ -112,7 +86,7 @@ class DQNAgent:
         self.qnet.load_state_dict(torch.load(path, weights_only=True))
 
 
-def make_agents(env, cfg: DQNConfig) -> list[DQNAgent]:
+def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     agents = []
     for group in env.group_names:
         obs_spec = env.observation_spec[group, "observation"]

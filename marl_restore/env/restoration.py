@@ -27,7 +27,6 @@ episode also terminates. Episodes start from the post-outage state and are trunc
 from __future__ import annotations
 
 import functools
-import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -37,11 +36,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from ..config import EnvConfig, group_defaults, merged
 from ..errors import ConfigError
 from ..grid import FeederSpec, RestorationGrid, SpecError
 
 CENTRAL = "central"
-MASK_CHECKS = ("power_flow", "budget")
 ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
              "reward", "done", "terminated", "truncated", "next")
 
@@ -51,50 +50,41 @@ class RestorationEnv(EnvBase):
 
     Args:
         grid: a ``RestorationGrid``, a ``FeederSpec``, or a bundled spec name / YAML path.
+        config: the ``env`` config (:class:`marl_restore.config.EnvConfig`); ``None`` takes
+            ``conf/env/default.yaml``. Its keys: ``horizon`` (steps per episode); ``masked`` (emit the
+            grid's action masks, else all-True masks: the paper's "pure" agents); ``mask_check``
+            (``power_flow``: the exact budget screen, then an OpenDSS solve per candidate flip, so the
+            mask is exact; ``budget``: the screen alone, the remaining limits enforced by the joint
+            check the repair step makes, ``is_joint_valid``, as in the paper's Algorithm 1);
+            ``single_agent`` (one group ``"central"`` controlling every breaker); ``noop`` (a
+            do-nothing action per group); ``penalty`` (reward M of a joint action that breaks a
+            constraint, which is rolled back); ``end_on_violation`` (such an action also terminates).
         grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
-        horizon: steps per episode.
-        masked: emit the grid's action masks; ``False`` emits all-True masks (the paper's "pure" agents).
-        mask_check: how a candidate flip is judged for the mask. ``"power_flow"``: the exact power
-            budget screen, then an OpenDSS solve (the mask is exact). ``"budget"``: the budget screen
-            alone (no solve per candidate); the remaining limits are enforced by the joint check the
-            repair step makes (``is_joint_valid``), as in the paper's Algorithm 1.
-        single_agent: one group ``"central"`` controlling every breaker.
-        noop: append a do-nothing action to every group's action space.
-        penalty: reward M of a joint action that breaks a constraint (the action is rolled back).
-        end_on_violation: such a joint action also terminates the episode.
         seed: seed of the generator ``rand_action`` uses; ``None`` draws one from torch's global RNG.
+        **overrides: keys of ``config`` to replace (``RestorationEnv("ieee13", masked=False)``).
     """
 
     batch_locked = True
 
-    def __init__(self, grid: RestorationGrid | FeederSpec | str | Path = "ieee13", *,
-                 grid_kwargs: Mapping | None = None, horizon: int = 10, masked: bool = True,
-                 single_agent: bool = False, noop: bool = False, penalty: float = -1.0,
-                 end_on_violation: bool = False, mask_check: str = "power_flow", seed: int | None = None):
+    def __init__(self, grid: RestorationGrid | FeederSpec | str | Path = "ieee13", config: EnvConfig | None = None, *,
+                 grid_kwargs: Mapping | None = None, seed: int | None = None, **overrides):
         super().__init__(device="cpu", batch_size=())
-        if not isinstance(horizon, numbers.Integral) or isinstance(horizon, bool) or horizon < 1:
-            raise ConfigError(f"env.horizon: expected a positive integer, got {horizon!r}")
-        if not isinstance(penalty, numbers.Real) or isinstance(penalty, bool) or not np.isfinite(penalty):
-            raise ConfigError(f"env.penalty: expected a finite number, got {penalty!r}")
-        for key, value in (("masked", masked), ("single_agent", single_agent), ("noop", noop),
-                           ("end_on_violation", end_on_violation)):
-            if not isinstance(value, bool):
-                raise ConfigError(f"env.{key}: expected true or false, got {value!r}")
-        if mask_check not in MASK_CHECKS:
-            raise ConfigError(f"env.mask_check: '{mask_check}' is not one of {list(MASK_CHECKS)}")
+        config = group_defaults(EnvConfig, "env/default.yaml", **overrides) if config is None else (
+            merged(config, "env.", overrides) if overrides else config)
         if isinstance(grid, RestorationGrid):
             if grid_kwargs:
                 raise ConfigError("grid_kwargs: only used when the env builds its own grid")
             self.grid = grid
         else:
             self.grid = RestorationGrid(grid, **dict(grid_kwargs or {}))
-        self.horizon, self.masked, self.single_agent = int(horizon), masked, single_agent
-        self.noop, self.penalty, self.end_on_violation = noop, float(penalty), end_on_violation
-        self.mask_check = mask_check
+        self.config = config
+        self.horizon, self.masked, self.single_agent = config.horizon, config.masked, config.single_agent
+        self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
+        self.mask_check = config.mask_check
 
         g = self.grid
         n = len(g.breaker_names)
-        if single_agent:
+        if self.single_agent:
             self.group_breakers = {CENTRAL: list(range(n))}
         else:
             self.group_breakers = dict(zip(g.microgrid_names, g.microgrid_breakers))

@@ -14,38 +14,24 @@ fast / naive for rates, naive / fast for seconds. ``max_seconds`` caps each meas
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import time
 
 import torch
-from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from ..build import make_env, make_grid
-from ..errors import ConfigError
+from ..config import BenchmarkConfig, Config
 from ..optimum import solve_optimum
 from .evaluate import decentralized_rollout
-from .train import check_train_config, learn_from, make_learner, seed_everything
+from .train import learn_from, make_learner, seed_everything
 
-KEYS = ("env_steps", "train_episodes", "repeats", "max_seconds")
-
-
-def check_benchmark_config(bcfg: DictConfig) -> None:
-    unknown = sorted(set(bcfg) - set(KEYS))
-    if unknown:
-        raise ConfigError(f"benchmark.{unknown[0]}: unknown key (known: {', '.join(KEYS)})")
-    for key in KEYS[:3]:
-        if not isinstance(bcfg[key], int) or isinstance(bcfg[key], bool) or bcfg[key] < 1:
-            raise ConfigError(f"benchmark.{key}: expected a positive integer, got {bcfg[key]!r}")
-    seconds = bcfg.max_seconds
-    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds > 0:
-        raise ConfigError(f"benchmark.max_seconds: expected a positive number of seconds, got {seconds!r}")
-
-
-def configurations(cfg: DictConfig) -> list[tuple[str, DictConfig, dict]]:
+def configurations(cfg: Config) -> list[tuple[str, Config, dict]]:
     """(name, config, extra RestorationGrid keywords) of the two set-ups."""
-    naive = OmegaConf.merge(cfg, {"feeder": {"cache_size": 0}, "env": {"mask_check": "power_flow"}})
+    naive = dataclasses.replace(cfg, feeder=dataclasses.replace(cfg.feeder, cache_size=0),
+                                env=dataclasses.replace(cfg.env, mask_check="power_flow"))
     return [("fast", cfg, {"budget_screen": True}), ("naive", naive, {"budget_screen": False})]
 
 
@@ -68,7 +54,7 @@ def env_steps(env, steps: int, seed: int, max_seconds: float) -> dict:
     return {"steps": done, "seconds": seconds, "steps_per_s": done / seconds, "solves": solves(env) - before}
 
 
-def training(env, cfg: DictConfig, episodes: int, max_seconds: float):
+def training(env, cfg: Config, episodes: int, max_seconds: float):
     """train.py's loop from a cold cache, epsilon held at episode 0's value; stops after the episode
     that passes max_seconds. Returns the agents and the figures."""
     seed_everything(cfg.seed)
@@ -96,12 +82,12 @@ def solution(env, agents, repeats: int) -> dict:
             "solution_steps": len(runs[0]["sequence"]), "solution_restored_weighted": runs[0]["restored_weighted"]}
 
 
-def optimum_figures(fast_grid, naive_grid, cfg: DictConfig) -> dict:
+def optimum_figures(fast_grid, naive_grid, cfg: Config) -> dict:
     """The MILP (as optimum_from_config runs it, no result cache) and, when the feeder is small
     enough, exact enumeration on the naive grid."""
     opt = cfg.optimum
     start = time.perf_counter()
-    milp = solve_optimum(fast_grid, opt.max_enumeration_states, False, "milp", dict(opt.get("milp") or {}))
+    milp = solve_optimum(fast_grid, opt.max_enumeration_states, False, "milp", dataclasses.asdict(opt.milp))
     out = {"milp_seconds": time.perf_counter() - start, "milp_solve_seconds": milp["milp_solve_seconds"],
            "milp_rounds": milp["milp_rounds"], "milp_optimum_weighted": milp["optimum_weighted"],
            "enumeration_seconds": None, "enumeration_optimum_weighted": None}
@@ -113,7 +99,7 @@ def optimum_figures(fast_grid, naive_grid, cfg: DictConfig) -> dict:
     return out
 
 
-def measure(cfg: DictConfig, grid_kwargs: dict, bcfg: DictConfig):
+def measure(cfg: Config, grid_kwargs: dict, bcfg: Config):
     start = time.perf_counter()
     env = make_env(cfg, make_grid(cfg, **grid_kwargs))
     row = {"mask_check": env.mask_check, "cache_size": cfg.feeder.cache_size,
@@ -160,10 +146,8 @@ def print_table(results: dict) -> None:
     print(f"  MILP solve {opt['milp_solve_seconds']:.2f} s in {opt['milp_rounds']} round(s)")
 
 
-def benchmark_task(cfg: DictConfig) -> dict:
+def benchmark_task(cfg: Config) -> dict:
     bcfg = cfg.benchmark
-    check_benchmark_config(bcfg)
-    check_train_config(cfg.train)
     torch.set_num_threads(cfg.train.torch_threads)
     envs, rows = {}, {}
     for name, config, grid_kwargs in configurations(cfg):

@@ -13,9 +13,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from omegaconf import DictConfig
-
 from ..build import make_grid
+from ..config import Config
 from ..errors import ConfigError
 
 
@@ -54,7 +53,7 @@ def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
     return states
 
 
-def check_task(cfg: DictConfig) -> dict:
+def check_task(cfg: Config) -> dict:
     grid = make_grid(cfg)
     states = read_plan(cfg.plan, grid.breaker_names)
     rows = []

@@ -8,8 +8,7 @@ from __future__ import annotations
 import statistics
 
 from mlflow.tracking import MlflowClient
-from omegaconf import DictConfig
-
+from ..config import Config
 from ..tracking import tracking_uri
 
 COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes_to_converge", "violations_train",
@@ -58,7 +57,7 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def report_task(cfg: DictConfig) -> dict:
+def report_task(cfg: Config) -> dict:
     client = MlflowClient(tracking_uri=tracking_uri(cfg))
     rows = [row for feeder in cfg.report.feeders for row in summarize(client, feeder)]
     print("medians over seeds (finished runs only):")

@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from ..agents import DQNConfig, JointEpsilonGreedy, epsilon, make_agents
+from ..agents import JointEpsilonGreedy, epsilon, make_agents
 from ..build import make_env
-from ..errors import ConfigError
+from ..config import Config, TrainConfig
 from ..figures import sequence_csv, sequence_plot, training_curve
 from ..optimum import optimum_from_config
 from ..results import run_dir, write_results
@@ -82,25 +82,15 @@ class StopRequest:
             raise KeyboardInterrupt("SIGTERM")
 
 
-def check_train_config(tcfg: DictConfig) -> None:
-    for key in ("episodes", "eval_every", "log_every", "updates_per_episode", "solution_repeats"):
-        if not isinstance(tcfg[key], int) or tcfg[key] < (0 if key == "updates_per_episode" else 1):
-            raise ConfigError(f"train.{key}: expected a positive integer, got {tcfg[key]!r}")
-
-
-def agent_config(cfg: DictConfig) -> DQNConfig:
-    return DQNConfig(**OmegaConf.to_container(cfg.agent, resolve=True))
-
-
-def make_learner(env, cfg: DictConfig, episodes: int | None = None):
+def make_learner(env, cfg: Config, episodes: int | None = None):
     """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
     a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``)."""
-    tcfg, agent_cfg = cfg.train, agent_config(cfg)
-    agents = make_agents(env, agent_cfg)
-    repair = env.is_joint_valid if (env.masked and agent_cfg.repair) else None
+    tcfg = cfg.train
+    agents = make_agents(env, cfg.agent)
+    repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
     selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,
                                   eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
-                                  exploration=agent_cfg.exploration)
+                                  exploration=tcfg.exploration)
     policy = TensorDictSequential(*[a.actor for a in agents], selector)
     episodes = tcfg.episodes if episodes is None else episodes
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
@@ -109,7 +99,7 @@ def make_learner(env, cfg: DictConfig, episodes: int | None = None):
     return agents, selector, policy, collector
 
 
-def learn_from(batch, agents, tcfg: DictConfig) -> dict[str, float]:
+def learn_from(batch, agents, tcfg: TrainConfig) -> dict[str, float]:
     """One collected episode into every agent's buffer, then ``updates_per_episode`` gradient steps
     per agent once the buffers hold ``warmup_frames``; the last loss per agent (empty before)."""
     for agent in agents:
@@ -122,13 +112,11 @@ def learn_from(batch, agents, tcfg: DictConfig) -> dict[str, float]:
     return losses
 
 
-def train_task(cfg: DictConfig) -> dict:
+def train_task(cfg: Config) -> dict:
     stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)
     tcfg = cfg.train
-    check_train_config(tcfg)
-    agent_config(cfg)  # a bad agent key fails before the env and the optimum are built
     env = make_env(cfg)
     grid = env.grid
     optimum = optimum_from_config(grid, cfg)
@@ -237,7 +225,7 @@ def train_task(cfg: DictConfig) -> dict:
             tracker.artifact(out / "results.json")
             raise
         title = f"{name} (seed {cfg.seed})"
-        OmegaConf.save(cfg, out / "config.yaml", resolve=True)
+        OmegaConf.save(OmegaConf.structured(cfg), out / "config.yaml")
         write_results(results, out)
         artifacts = [out / "config.yaml", out / "results.json",
                      training_curve(history, optimum["optimum_weighted"], out / "training_curve.png", title),

@@ -1,0 +1,243 @@
+"""One typed config schema: Hydra structured configs. The YAML files in ``conf/`` give the values;
+these dataclasses give the types and the allowed ranges and choices, and are what the code receives.
+
+Composition validates types and rejects unknown keys (``+train.episods=5`` included); :func:`validate`
+checks ranges and choices, naming the key. Tasks receive a :class:`Config` (``OmegaConf.to_object``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any, Optional, TypeVar
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from .errors import ConfigError
+
+
+def choice(*options: str, optional: bool = False) -> Any:
+    return field(default=MISSING, metadata={"choices": options, "optional": optional})
+
+
+def number(*, gt: float | None = None, ge: float | None = None, le: float | None = None, lt: float | None = None) -> Any:
+    return field(default=MISSING, metadata={k: v for k, v in (("gt", gt), ("ge", ge), ("le", le), ("lt", lt)) if v is not None})
+
+
+@dataclass
+class FeederConfig:
+    spec: str = MISSING  # a bundled spec name (feeders/*.yaml) or a YAML path
+    coupling: Optional[str] = choice("networked", "isolated", optional=True)
+    der_rating: Optional[str] = choice("per_phase", "total", optional=True)
+    weights: str = choice("spec", "uniform")
+    cache_size: int = number(ge=0)
+
+
+@dataclass
+class FeedersConfig:
+    root: Optional[str] = MISSING
+    verify: bool = MISSING
+
+
+@dataclass
+class EnvConfig:
+    horizon: int = number(ge=1)
+    masked: bool = MISSING
+    mask_check: str = choice("power_flow", "budget")
+    single_agent: bool = MISSING
+    noop: bool = MISSING
+    penalty: float = number(le=0)
+    end_on_violation: bool = MISSING
+
+
+@dataclass
+class AgentConfig:
+    hidden: list[int] = MISSING
+    lr: float = number(gt=0)
+    gamma: float = number(ge=0, le=1)
+    double_dqn: bool = MISSING
+    loss_function: str = choice("l2", "l1", "smooth_l1")
+    buffer_size: int = number(ge=1)
+    batch_size: int = number(ge=1)
+    target_update: str = choice("hard", "soft")
+    k_max: int = number(ge=1)
+    tau: float = number(gt=0, le=1)
+    grad_clip: float = number(gt=0)
+
+    def check(self) -> str | None:
+        if self.buffer_size < self.batch_size:
+            return f"buffer_size: {self.buffer_size} is below batch_size {self.batch_size}"
+
+
+@dataclass
+class TrainConfig:
+    episodes: int = number(ge=1)
+    eps_max: float = number(ge=0, le=1)
+    eps_min: float = number(ge=0, le=1)
+    eps_decay: float = number(ge=0)
+    warmup_frames: int = number(ge=1)
+    updates_per_episode: int = number(ge=0)
+    repair: bool = MISSING  # the paper's joint-action repair while masked
+    exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
+    eval_every: int = number(ge=1)
+    keep_best: bool = MISSING
+    target_gap: float = number(ge=0, le=1)
+    checkpoint_every: int = number(ge=0)
+    log_every: int = number(ge=1)
+    torch_threads: int = number(ge=1)
+    solution_repeats: int = number(ge=1)
+    progress: bool = MISSING
+
+    def check(self) -> str | None:
+        if self.eps_min > self.eps_max:
+            return f"eps_min: {self.eps_min} is above eps_max {self.eps_max}"
+
+
+@dataclass
+class MILPConfig:
+    gap: float = number(gt=0, lt=1)
+    max_nodes: int = number(ge=1)
+    time_limit: float = number(gt=0)
+    max_rounds: int = number(ge=1)
+
+
+@dataclass
+class OptimumConfig:
+    method: str = choice("auto", "enumeration", "milp")
+    max_enumeration_states: int = number(ge=1)
+    cache: bool = MISSING
+    milp: MILPConfig = MISSING
+
+
+@dataclass
+class TrackingConfig:
+    uri: Optional[str] = MISSING
+
+
+@dataclass
+class ReportConfig:
+    feeders: list[str] = MISSING
+
+
+@dataclass
+class BenchmarkConfig:
+    env_steps: int = number(ge=1)
+    train_episodes: int = number(ge=1)
+    repeats: int = number(ge=1)
+    max_seconds: float = number(gt=0)
+
+
+@dataclass
+class MapConfig:
+    state: str = choice("optimum", "post_outage", "none")
+
+
+@dataclass
+class Config:
+    task: str = MISSING
+    seed: int = number(ge=0)
+    experiment_name: str = MISSING
+    plan: Optional[str] = MISSING
+    feeder: FeederConfig = MISSING
+    feeders: FeedersConfig = MISSING
+    env: EnvConfig = MISSING
+    agent: AgentConfig = MISSING
+    train: TrainConfig = MISSING
+    optimum: OptimumConfig = MISSING
+    tracking: TrackingConfig = MISSING
+    report: ReportConfig = MISSING
+    benchmark: BenchmarkConfig = MISSING
+    map: MapConfig = MISSING
+
+
+def validate(node: Any, path: str = "") -> None:
+    """Ranges and choices of every field, recursively; a ConfigError naming the first bad key."""
+    for f in dataclasses.fields(node):
+        value, key = getattr(node, f.name), f"{path}{f.name}"
+        if dataclasses.is_dataclass(value):
+            validate(value, key + ".")
+            continue
+        meta = f.metadata
+        if "choices" in meta:
+            if not (value is None and meta["optional"]) and value not in meta["choices"]:
+                raise ConfigError(f"{key}: '{value}' is not one of {list(meta['choices'])}")
+            continue
+        bounds = (("gt", lambda v, b: v > b, ">"), ("ge", lambda v, b: v >= b, ">="),
+                  ("lt", lambda v, b: v < b, "<"), ("le", lambda v, b: v <= b, "<="))
+        for name, ok, sign in bounds:
+            if name in meta and not (math.isfinite(value) and ok(value, meta[name])):
+                raise ConfigError(f"{key}: must be {sign} {meta[name]}, got {value!r}")
+    problem = node.check() if hasattr(node, "check") else None
+    if problem:
+        raise ConfigError(f"{path}{problem}")
+
+
+def register() -> None:
+    """The schema, as the first entry of conf/config.yaml's defaults list (done when marl_restore.conf
+    is imported, which Hydra does to read it)."""
+    ConfigStore.instance().store(name="schema", node=Config)
+
+
+T = TypeVar("T")
+
+
+def merged(base: type[T] | T, prefix: str, *layers) -> T:
+    """``base`` (a schema class or an instance) with dict or YAML-text layers merged over it, type-checked
+    (unknown keys rejected) and validated; errors name ``prefix`` + the key."""
+    try:
+        node = OmegaConf.merge(OmegaConf.structured(base), *(OmegaConf.create(x) for x in layers))
+        value = OmegaConf.to_object(node)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None)
+        raise ConfigError(f"{prefix}{key + ': ' if key else ''}{str(exc).splitlines()[0]}") from None
+    validate(value, prefix)
+    return value
+
+
+def group_defaults(schema: type[T], path: str, **overrides) -> T:
+    """A config group's YAML values (``path`` under conf/, e.g. ``env/default.yaml``) typed by its schema,
+    with keyword overrides: the defaults for library use and tests, written only in the YAML."""
+    text = resources.files("marl_restore.conf").joinpath(path).read_text()
+    return merged(schema, path.split("/")[0] + ".", text, overrides)
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """The typed config the command line would give for these overrides (library use and tests);
+    a bad override is a ConfigError naming the key."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from hydra.errors import HydraException
+
+    with initialize_config_module("marl_restore.conf", version_base="1.3"):
+        try:
+            composed = hydra_compose("config", overrides=list(overrides))
+        except (HydraException, OmegaConfBaseException) as exc:
+            raise ConfigError(one_line(exc)) from None
+    return typed(composed)
+
+
+def typed(composed) -> Config:
+    """A composed Hydra config as a validated :class:`Config`; keys the schema lacks (``+key=...``
+    appends) are refused, naming the key."""
+    return merged(Config, "", OmegaConf.to_container(composed, resolve=True))
+
+
+def one_line(exc: BaseException) -> str:
+    """A composition error as one line, led by the key it is about when OmegaConf names one, with the
+    choices when a config group has no such option."""
+    missing = getattr(exc, "missing_cfg_file", None)
+    if missing and getattr(exc, "options", None):
+        group, _, name = missing.rpartition("/")
+        return f"{group}: no config '{name}' (choices: {', '.join(exc.options)})"
+    cause = exc
+    while cause is not None and not getattr(cause, "full_key", None):
+        cause = cause.__cause__ or cause.__context__
+    text = str(exc).strip().splitlines()[0]
+    if cause is None:
+        return text
+    detail = str(cause).strip().splitlines()[0]
+    return f"{cause.full_key}: {detail}" if detail != text else f"{cause.full_key}: {text}"

@@ -82,9 +82,7 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
                     ax.annotate(b, pos[b], fontsize=7, xytext=(3, 3), textcoords="offset points")
 
     def element_xy(element: str) -> tuple[float, float] | None:
-        grid.dss.Circuit.SetActiveElement(element)
-        buses = [b.split(".")[0].lower() for b in grid.dss.CktElement.BusNames()[:2]]
-        pts = [pos[b] for b in buses if b in pos]
+        pts = [pos[b] for b in grid.element_buses(element)[:2] if b in pos]
         if not pts:
             return None
         return (sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts))

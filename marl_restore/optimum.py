@@ -16,7 +16,7 @@ import sys
 import tempfile
 import time
 from importlib.metadata import version
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from .build import make_grid
 from .config import Config
@@ -105,11 +105,8 @@ def optimum_cache_dir() -> Path:
 def feeder_file_digests(grid: RestorationGrid) -> dict[str, str | None]:
     """SHA-256 of the files OpenDSS reads for this case, as they are on disk: every manifest file of the
     feeder folder (the case-fix copies included), the master and the bus coordinates."""
-    root = Path(grid.dss.Basic.DataPath())  # the folder of the master OpenDSS compiled
-    for _ in PurePosixPath(grid.spec.master).parent.parts:
-        root = root.parent
     spec = grid.spec
-    return file_digests(root, [*manifest_files(spec.feeder_dir), spec.master, *filter(None, [spec.bus_coords])])
+    return file_digests(grid.feeder_root, [*manifest_files(spec.feeder_dir), spec.master, *filter(None, [spec.bus_coords])])
 
 
 def cache_key(grid: RestorationGrid, method: str, options: dict) -> str:

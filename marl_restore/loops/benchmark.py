@@ -99,7 +99,7 @@ def optimum_figures(fast_grid, naive_grid, cfg: Config) -> dict:
     return out
 
 
-def measure(cfg: Config, grid_kwargs: dict, bcfg: Config):
+def measure(cfg: Config, grid_kwargs: dict, bcfg: BenchmarkConfig):
     start = time.perf_counter()
     env = make_env(cfg, make_grid(cfg, **grid_kwargs))
     row = {"mask_check": env.mask_check, "cache_size": cfg.feeder.cache_size,

@@ -1,6 +1,5 @@
 """Baselines on the real OpenDSS cases: the look-ahead greedy."""
 
-import pytest
 
 from marl_restore.baselines import greedy_plan
 from marl_restore.grid import RestorationGrid

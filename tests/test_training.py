@@ -19,7 +19,6 @@ from tensordict import TensorDict
 from marl_restore.agents import JointEpsilonGreedy, epsilon, make_agents
 from marl_restore.config import AgentConfig, group_defaults
 from marl_restore.env import RestorationEnv
-from marl_restore.loops.train import stay_action
 
 
 @pytest.fixture(scope="module", params=["power_flow", "budget"])
@@ -40,6 +39,8 @@ def test_epsilon_schedule_matches_the_paper():
         assert epsilon(episode, 1.0, 0.01, 0.02) == pytest.approx(expected)
     assert epsilon(0, 1.0, 0.05, 0.1) == 1.0
     assert epsilon(10_000, 1.0, 0.05, 0.1) == pytest.approx(0.05)
+    selector = JointEpsilonGreedy(["a"], lambda g, s: 0, None, schedule=(1.0, 0.01, 0.02))
+    assert selector.eps == 1.0 and selector.step(100) == selector.eps == pytest.approx(epsilon(100, 1.0, 0.01, 0.02))
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -54,9 +55,9 @@ def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
         q = data.draw(st.lists(st.floats(-10, 10), min_size=env.n_actions[g], max_size=env.n_actions[g]))
         td.set((g, "action_value"), torch.tensor(q))
         td.set((g, "action_mask"), masks[g])
-    selector = JointEpsilonGreedy(env.group_names, stay_action(env), env.is_joint_valid,
-                                  seed=data.draw(st.integers(0, 2**31)), eps=1.0 if explore else 0.0,
-                                  exploration=mode)
+    eps = 1.0 if explore else 0.0
+    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, env.is_joint_valid,
+                                  seed=data.draw(st.integers(0, 2**31)), schedule=(eps, eps, 0.0), exploration=mode)
     out = selector(td)
     actions = {g: int(out[g, "action"]) for g in env.group_names}
     assert env.is_joint_valid(actions, state)
@@ -72,7 +73,7 @@ def test_unmasked_selection_does_not_repair(env):
     td = unmasked.reset()
     for g in unmasked.group_names:
         td.set((g, "action_value"), torch.arange(unmasked.n_actions[g], dtype=torch.float32))
-    selector = JointEpsilonGreedy(unmasked.group_names, stay_action(unmasked), None, eps=0.0)
+    selector = JointEpsilonGreedy(unmasked.group_names, unmasked.actions.stay, None, schedule=(0.0, 0.0, 0.0))
     out = selector(td)
     assert int(out["repair_rounds"]) == 0
     assert all(int(out[g, "action"]) == unmasked.n_actions[g] - 1 for g in unmasked.group_names)

@@ -31,17 +31,23 @@ class JointEpsilonGreedy(TensorDictModuleBase):
 
     def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
-                 eps: float = 1.0, exploration: str = "per_agent"):
+                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0), exploration: str = "per_agent"):
+        """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it."""
         super().__init__()
         if exploration not in ("per_agent", "joint"):
-            raise ValueError(f"agent.exploration: '{exploration}' is not one of ['per_agent', 'joint']")
-        self.exploration = exploration
+            raise ValueError(f"train.exploration: '{exploration}' is not one of ['per_agent', 'joint']")
+        self.exploration, self.schedule = exploration, schedule
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
         self.out_keys = [(g, "action") for g in self.groups] + ["repair_rounds"]
         self.stay_action, self.is_valid = stay_action, is_valid
-        self.eps = eps
         self.generator = torch.Generator().manual_seed(seed)
+        self.step(0)
+
+    def step(self, episode: int) -> float:
+        """Epsilon for ``episode`` (0 before the first): the paper's exponential schedule."""
+        self.eps = epsilon(episode, *self.schedule)
+        return self.eps
 
     def _uniform(self, candidates: torch.Tensor) -> int:
         idx = candidates.nonzero().flatten()

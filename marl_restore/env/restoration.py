@@ -39,6 +39,7 @@ from torchrl.envs import EnvBase
 from ..config import EnvConfig, group_defaults, merged
 from ..errors import ConfigError
 from ..grid import FeederSpec, RestorationGrid, SpecError
+from .actions import JointActions
 
 CENTRAL = "central"
 ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
@@ -85,18 +86,15 @@ class RestorationEnv(EnvBase):
         g = self.grid
         n = len(g.breaker_names)
         if self.single_agent:
-            self.group_breakers = {CENTRAL: list(range(n))}
+            group_breakers = {CENTRAL: list(range(n))}
         else:
-            self.group_breakers = dict(zip(g.microgrid_names, g.microgrid_breakers))
-            for name in self.group_breakers:
+            group_breakers = dict(zip(g.microgrid_names, g.microgrid_breakers))
+            for name in group_breakers:
                 if name in ROOT_KEYS:
                     raise SpecError(f"{g.spec.source}: microgrids: name '{name}' is reserved by the environment")
-        self.group_names = list(self.group_breakers)
-        self.n_actions = {k: 2 * len(b) + self.noop for k, b in self.group_breakers.items()}
-        # Index of each group's actions in the feeder-wide [close b0, open b0, ...] mask.
-        self._mask_index = {k: np.array([2 * i + j for i in b for j in (0, 1)], dtype=np.int64)
-                            for k, b in self.group_breakers.items()}
-        self._breaker_index = {k: torch.tensor(b, dtype=torch.int64) for k, b in self.group_breakers.items()}
+        self.actions = JointActions(group_breakers, self.noop)
+        self.group_breakers, self.group_names = self.actions.group_breakers, self.actions.group_names
+        self.n_actions = self.actions.n_actions
         self._feeder_mask = functools.lru_cache(maxsize=g.cache_info().maxsize)(self._solve_feeder_mask)
         self._make_specs(n)
 
@@ -140,15 +138,7 @@ class RestorationEnv(EnvBase):
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Per-group bool masks for ``state`` (default: the current state); all True when unmasked."""
-        state = self._current(state)
-        feeder = self._feeder_mask(state) if self.masked else None
-        masks = {}
-        for k in self.group_names:
-            m = torch.ones(self.n_actions[k], dtype=torch.bool)
-            if feeder is not None:
-                m[:len(self._mask_index[k])] = torch.from_numpy(feeder[self._mask_index[k]])
-            masks[k] = m
-        return masks
+        return self.actions.masks(self._feeder_mask(self._current(state)) if self.masked else None)
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.
@@ -157,13 +147,7 @@ class RestorationEnv(EnvBase):
         ``(group, "action")``, or a sequence of indices in ``group_names`` order.
         ``state``: the state to act on (e.g. a row of ``breaker_state``); default the current one.
         """
-        nxt = list(self._current(state))
-        for k, a in zip(self.group_names, self._action_indices(actions)):
-            if not 0 <= a < self.n_actions[k]:
-                raise ValueError(f"action {a} of group '{k}' is outside 0..{self.n_actions[k] - 1}")
-            if a < 2 * len(self.group_breakers[k]):  # else the no-op
-                nxt[self.group_breakers[k][a // 2]] = 1 - a % 2
-        return tuple(nxt)
+        return self.actions.next_state(self._action_indices(actions), self._current(state))
 
     def is_joint_valid(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> bool:
         """Whether the joint action leads to a feasible grid (cached power flow)."""
@@ -204,10 +188,9 @@ class RestorationEnv(EnvBase):
     # ------------------------------------------------------------------ EnvBase
     def _observe(self, violation: bool) -> TensorDict:
         state = torch.tensor(self._state, dtype=torch.int8)
-        obs = state.to(torch.float32)
         masks = self.action_masks()
         # _new_unsafe skips per-leaf checks (as TorchRL's own gym wrapper does): every leaf is built here.
-        out = {k: TensorDict._new_unsafe({"observation": obs[self._breaker_index[k]], "action_mask": masks[k]},
+        out = {k: TensorDict._new_unsafe({"observation": self.actions.observation(k, state), "action_mask": masks[k]},
                                          batch_size=(), device=self.device)
                for k in self.group_names}
         out.update(

@@ -59,7 +59,7 @@ def training(env, cfg: Config, episodes: int, max_seconds: float):
     that passes max_seconds. Returns the agents and the figures."""
     seed_everything(cfg.seed)
     env.cache_clear()
-    agents, _, _, collector = make_learner(env, cfg, episodes)
+    agents, _, collector = make_learner(env, cfg, episodes)
     frames = done = updates = 0
     before, start = solves(env), time.perf_counter()
     for batch in collector:

@@ -17,15 +17,6 @@ from tensordict import TensorDict
 from ..agents import DQNAgent
 
 
-def action_label(env, group: str, action: int) -> str:
-    breakers = env.group_breakers[group]
-    if action >= 2 * len(breakers):
-        return "no-op"
-    name = env.grid.breaker_names[breakers[action // 2]]
-    return f"{'close' if action % 2 == 0 else 'open'} {name}"
-
-
-@torch.no_grad()
 @torch.inference_mode()
 def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> dict:
     """``fresh=False`` reads cached power flows: for learning curves, not for reported results."""
@@ -36,10 +27,10 @@ def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> di
     sequence, violations = [], 0
     start = time.perf_counter()
     for step in range(1, env.horizon + 1):
-        obs = torch.tensor(state, dtype=torch.float32)
+        full = torch.tensor(state)
         actions = {}
         for agent in agents:
-            local = TensorDict({agent.obs_key: obs[env.group_breakers[agent.name]]}, batch_size=())
+            local = TensorDict({agent.obs_key: env.actions.observation(agent.name, full)}, batch_size=())
             actions[agent.name] = int(agent.greedy(local)[agent.action_key])
         nxt = env.joint_next_state(actions, state)
         if nxt == state:
@@ -51,7 +42,7 @@ def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> di
             violations += 1
         sequence.append({
             "step": step,
-            "actions": {g: action_label(env, g, a) for g, a in actions.items()},
+            "actions": {g: env.actions.label(g, a, grid.breaker_names) for g, a in actions.items()},
             "feasible": result.feasible,
             "violations": list(result.violations),
             "restored_kw": current.restored_kw,

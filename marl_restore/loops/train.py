@@ -23,7 +23,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from ..agents import JointEpsilonGreedy, epsilon, make_agents
+from ..agents import JointEpsilonGreedy, make_agents
 from ..build import make_env
 from ..config import Config, TrainConfig
 from ..figures import sequence_csv, sequence_plot, training_curve
@@ -37,16 +37,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def stay_action(env):
-    """A redundant action (changes nothing): valid whenever the current state is feasible."""
-    def stay(group: str, state: torch.Tensor) -> int:
-        if env.noop:
-            return env.n_actions[group] - 1
-        first = env.group_breakers[group][0]
-        return 0 if int(state[first]) == 1 else 1
-    return stay
 
 
 def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
@@ -88,15 +78,14 @@ def make_learner(env, cfg: Config, episodes: int | None = None):
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)
     repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
-    selector = JointEpsilonGreedy(env.group_names, stay_action(env), repair, seed=cfg.seed,
-                                  eps=epsilon(0, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
-                                  exploration=tcfg.exploration)
+    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=cfg.seed,
+                                  schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration)
     policy = TensorDictSequential(*[a.actor for a in agents], selector)
     episodes = tcfg.episodes if episodes is None else episodes
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
                           auto_register_policy_transforms=False)
     collector.set_seed(cfg.seed)
-    return agents, selector, policy, collector
+    return agents, selector, collector
 
 
 def learn_from(batch, agents, tcfg: TrainConfig) -> dict[str, float]:
@@ -120,7 +109,7 @@ def train_task(cfg: Config) -> dict:
     env = make_env(cfg)
     grid = env.grid
     optimum = optimum_from_config(grid, cfg)
-    agents, selector, _, collector = make_learner(env, cfg)
+    agents, selector, collector = make_learner(env, cfg)
 
     out = run_dir()
     name = cfg.experiment_name
@@ -146,7 +135,7 @@ def train_task(cfg: Config) -> dict:
             for episode, batch in enumerate(collector, start=1):
                 losses = learn_from(batch, agents, tcfg)
                 frames += batch.numel()
-                selector.eps = epsilon(episode, tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay)
+                selector.step(episode)
                 nxt = batch["next"]
                 violations = int(nxt["violation"].sum())
                 violations_train += violations

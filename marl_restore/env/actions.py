@@ -1,0 +1,60 @@
+"""The action encoding of the restoration env: per group (agent), a Categorical over
+[close b0, open b0, close b1, open b1, ...] of its own breakers (the paper's order), plus a final no-op
+when configured; its observation is its breakers' status. Everything that reads or writes an action
+index or slices an agent's observation goes through :class:`JointActions`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+
+class JointActions:
+    def __init__(self, group_breakers: dict[str, list[int]], noop: bool):
+        self.group_breakers = {k: list(b) for k, b in group_breakers.items()}
+        self.group_names = list(self.group_breakers)
+        self.noop = noop
+        self.n_actions = {k: 2 * len(b) + noop for k, b in self.group_breakers.items()}
+        # Index of each group's actions in the feeder-wide [close b0, open b0, ...] mask.
+        self._mask_index = {k: np.array([2 * i + j for i in b for j in (0, 1)], dtype=np.int64)
+                            for k, b in self.group_breakers.items()}
+        self._breaker_index = {k: torch.tensor(b, dtype=torch.int64) for k, b in self.group_breakers.items()}
+
+    def next_state(self, indices: Sequence[int], state: Sequence[int]) -> tuple[int, ...]:
+        """The breaker state after the groups' actions (in ``group_names`` order)."""
+        nxt = list(state)
+        for k, a in zip(self.group_names, indices):
+            if not 0 <= a < self.n_actions[k]:
+                raise ValueError(f"action {a} of group '{k}' is outside 0..{self.n_actions[k] - 1}")
+            if a < 2 * len(self.group_breakers[k]):  # else the no-op
+                nxt[self.group_breakers[k][a // 2]] = 1 - a % 2
+        return tuple(nxt)
+
+    def stay(self, group: str, state: Sequence[int] | torch.Tensor) -> int:
+        """A redundant action (changes nothing): valid whenever the current state is feasible."""
+        if self.noop:
+            return self.n_actions[group] - 1
+        return 0 if int(state[self.group_breakers[group][0]]) == 1 else 1
+
+    def label(self, group: str, action: int, breaker_names: Sequence[str]) -> str:
+        breakers = self.group_breakers[group]
+        if action >= 2 * len(breakers):
+            return "no-op"
+        return f"{'close' if action % 2 == 0 else 'open'} {breaker_names[breakers[action // 2]]}"
+
+    def masks(self, feeder: np.ndarray | None) -> dict[str, torch.Tensor]:
+        """Per-group bool masks from the feeder-wide one (None: every action valid); no-ops always valid."""
+        masks = {}
+        for k in self.group_names:
+            m = torch.ones(self.n_actions[k], dtype=torch.bool)
+            if feeder is not None:
+                m[:len(self._mask_index[k])] = torch.from_numpy(feeder[self._mask_index[k]])
+            masks[k] = m
+        return masks
+
+    def observation(self, group: str, state: torch.Tensor) -> torch.Tensor:
+        """The group's own breakers' status (float 0/1, spec order) from the full state."""
+        return state[self._breaker_index[group]].to(torch.float32)

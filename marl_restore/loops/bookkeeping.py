@@ -1,0 +1,172 @@
+"""The bookkeeping of one training run, so that the training loop reads top to bottom: per-episode
+metrics, the periodic greedy decentralized check with the best-checked policy kept, checkpoints, the
+final decentralized evaluation, results.json and the run's artifacts.
+"""
+
+from __future__ import annotations
+
+import copy
+import random
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from ..config import Config
+from ..figures import sequence_csv, sequence_plot, training_curve
+from ..results import write_results
+from .evaluate import decentralized_rollout
+
+
+def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    for agent in agents:
+        agent.save(directory / f"{agent.name}.pt")
+        agent.buffer.dumps(directory / f"{agent.name}_buffer")
+    torch.save({"episode": episode, "selector_rng": selector.generator.get_state(), "epsilon": selector.eps,
+                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
+                "python_rng": random.getstate()}, directory / "trainer.pt")
+    return directory
+
+
+class RunBook:
+    """Everything a training run records beside learning; ``results`` is its results.json."""
+
+    def __init__(self, cfg: Config, env, agents, selector, optimum: dict, out: Path):
+        self.cfg, self.env, self.agents, self.selector, self.optimum, self.out = cfg, env, agents, selector, optimum, out
+        grid = env.grid
+        self.results = {
+            "task": "train", "experiment": cfg.experiment_name, "feeder": grid.spec.name,
+            "coupling": grid.spec.coupling, "seed": cfg.seed, "agents": len(agents), "masked": env.masked,
+            "single_agent": env.single_agent, "method": optimum["method"], "available_kw": grid.available_kw,
+            "optimum_weighted": optimum["optimum_weighted"], "optimum_kw": optimum["optimum_kw"],
+            "optimum_rated_kw": optimum["optimum_rated_kw"],
+            "optimum_pct_of_generation": optimum["optimum_pct_of_generation"],
+            "optimum_closed_breakers": optimum["closed_breakers"], "status": "running", "episodes": 0,
+        }
+        self.history: list[dict] = []
+        self.violations_train = self.frames = 0
+        self.converged_at, self.best = None, None
+        self.start_clock()
+        self.bar = tqdm(total=cfg.train.episodes, desc=cfg.experiment_name, unit="ep", file=sys.stderr,
+                        disable=not cfg.train.progress, mininterval=1.0)
+
+    def start_clock(self) -> None:
+        """train_seconds counts from here (after the tracker's set-up)."""
+        self.start = self.tick = time.perf_counter()
+
+    @property
+    def tags(self) -> dict:
+        r = self.results
+        return {k: r[k] for k in ("feeder", "coupling", "agents", "masked", "single_agent", "seed")} | {
+            "experiment": r["experiment"]}
+
+    def gap(self, weighted: float) -> float:
+        best = self.optimum["optimum_weighted"]
+        return 1.0 - weighted / best if best else 0.0
+
+    def record(self, episode: int, batch, losses: dict[str, float]) -> dict[str, float]:
+        """The episode's metrics (and, every ``eval_every`` episodes, the greedy check's)."""
+        nxt = batch["next"]
+        violations = int(nxt["violation"].sum())
+        self.violations_train += violations
+        self.frames += batch.numel()
+        row = {"episode": episode, "return": float(nxt["reward"].sum()),
+               "restored_kw": float(nxt["restored_kw"][-1]), "restored_weighted": float(nxt["restored_weighted"][-1]),
+               "violations": violations, "epsilon": self.selector.eps,
+               "repair_rounds": float(batch["repair_rounds"].float().mean()),
+               "frames_per_s": batch.numel() / (time.perf_counter() - self.tick)}
+        self.tick = time.perf_counter()
+        row["restored_pct"] = 100.0 * row["restored_weighted"] / self.env.grid.available_kw
+        if episode % self.cfg.train.eval_every == 0 or episode == self.cfg.train.episodes:
+            row.update(self.greedy_check(episode))
+        self.history.append(row)
+        self.results["episodes"] = episode
+        self.bar.update(1)
+        self.bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_pct']:.1f}%",
+                             eps=f"{self.selector.eps:.3f}")
+        return {**{k: v for k, v in row.items() if k != "episode"}, **{f"loss_{k}": v for k, v in losses.items()}}
+
+    def greedy_check(self, episode: int) -> dict[str, float]:
+        """The greedy decentralized policy on cached power flows; keeps the best-checked weights."""
+        check = decentralized_rollout(self.env, self.agents, fresh=False)
+        greedy, rejected = check["restored_weighted"], check["violations_eval"]
+        gap = self.gap(greedy)
+        if self.converged_at is None and gap <= self.cfg.train.target_gap and not rejected:
+            self.converged_at = episode
+        score = (-rejected, greedy)
+        if self.cfg.train.keep_best and (self.best is None or score >= self.best[0]):  # ties: the later policy
+            self.best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in self.agents])
+        return {"greedy_weighted": greedy, "greedy_violations": rejected, "greedy_gap": gap}
+
+    def checkpoint(self, episode: int | None = None) -> None:
+        save_checkpoint(self.out / "checkpoints", self.agents, episode or self.results["episodes"], self.selector)
+
+    def finish(self) -> dict:
+        """Training done: the resumable checkpoint, the executed policy (the best-checked one when
+        ``keep_best``), its decentralized evaluation with fresh OpenDSS solves, and the results."""
+        self.bar.close()
+        train_seconds = time.perf_counter() - self.start
+        self.checkpoint()
+        final = decentralized_rollout(self.env, self.agents, fresh=False)
+        selected = self.results["episodes"]
+        if self.best is not None and self.best[0] > (-final["violations_eval"], final["restored_weighted"]):
+            selected = self.best[1]
+            for agent, weights in zip(self.agents, self.best[2]):
+                agent.qnet.load_state_dict(weights)
+        for agent in self.agents:  # the executed policy: Q-network weights only
+            agent.save_policy(self.out / "policy" / f"{agent.name}.pt")
+        runs = [decentralized_rollout(self.env, self.agents, fresh=True)
+                for _ in range(self.cfg.train.solution_repeats)]  # the same greedy sequence, timed again
+        evaluation = runs[0]
+        self.results.update({
+            "restored_kw": evaluation["restored_kw"], "restored_weighted": evaluation["restored_weighted"],
+            "restored_rated_kw": evaluation["restored_rated_kw"],
+            "restored_pct_of_generation": evaluation["restored_pct_of_generation"],
+            "optimality_gap": self.gap(evaluation["restored_weighted"]), "violations_train": self.violations_train,
+            "violations_eval": evaluation["violations_eval"], "episodes_to_converge": self.converged_at,
+            "selected_episode": selected, "final_policy_weighted": final["restored_weighted"], "frames": self.frames,
+            "train_seconds": train_seconds, "solution_seconds": statistics.median(r["solution_seconds"] for r in runs),
+            "closed_breakers": evaluation["closed_breakers"], "sequence": evaluation["sequence"], "status": "complete",
+        })
+        return self.results
+
+    def fail(self, exc: BaseException, tracker) -> None:
+        """An interrupted or failed run: results.json says so, the checkpoints stay."""
+        self.results["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+        self.results["error"] = f"{type(exc).__name__}: {exc}"
+        self.results["violations_train"] = self.violations_train
+        write_results(self.results, self.out)
+        tracker.set_tags({"status": self.results["status"]})
+        tracker.artifact(self.out / "results.json")
+
+    def save(self, tracker) -> None:
+        """results.json, the config, figures and the policy in the run directory and the MLflow run."""
+        out, grid, results = self.out, self.env.grid, self.results
+        title = f"{self.cfg.experiment_name} (seed {self.cfg.seed})"
+        OmegaConf.save(OmegaConf.structured(self.cfg), out / "config.yaml")
+        write_results(results, out)
+        artifacts = [out / "config.yaml", out / "results.json",
+                     training_curve(self.history, self.optimum["optimum_weighted"], out / "training_curve.png", title),
+                     sequence_csv(results["sequence"], out / "sequence.csv"),
+                     sequence_plot(results["sequence"], grid.available_kw, self.optimum["optimum_rated_kw"],
+                                   out / "sequence.png", title)]
+        for path in artifacts:
+            tracker.artifact(path)
+        tracker.artifact(out / "checkpoints", "checkpoints")
+        tracker.artifact(out / "policy", "policy")
+        tracker.log_final(results)
+        tracker.set_tags({"status": "complete"})
+
+    def summary(self) -> str:
+        r, o = self.results, self.optimum
+        return (f"{r['experiment']}: restored {r['restored_weighted']:.1f} weighted | {r['restored_rated_kw']:.1f} kW "
+                f"rated ({r['restored_pct_of_generation']:.2f}% of {r['available_kw']:.0f} kW), optimum "
+                f"{o['optimum_weighted']:.1f} weighted | {o['optimum_rated_kw']:.1f} kW rated ({o['method']}), gap "
+                f"{r['optimality_gap']:.4f}, violations train/eval {r['violations_train']}/{r['violations_eval']}, "
+                f"{r['train_seconds']:.1f} s")

@@ -28,6 +28,7 @@ train:
   torch_threads: 1
   solution_repeats: 5  # solution_seconds: median over this many timings of the decentralized sequence (fresh solves)
   progress: true
+  objective: optimality_gap   # results.json key the task returns (what hydra/sweeper=optuna_lr minimises); null = none
 
 benchmark:            # task=benchmark: the configured set-up against a naive one (no cache, no budget screen,
                       #   mask_check=power_flow), same seed; env/agent/train settings from the config

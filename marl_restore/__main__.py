@@ -1,5 +1,7 @@
 """Entry point: ``python -m marl_restore task=... feeder=... +experiment=...``."""
 
+from __future__ import annotations
+
 import sys
 
 import hydra
@@ -9,11 +11,11 @@ from .errors import UserError
 
 
 @hydra.main(version_base="1.3", config_path="pkg://marl_restore.conf", config_name="config")
-def _hydra_main(cfg: DictConfig) -> None:
-    from .tasks import run_task
+def _hydra_main(cfg: DictConfig) -> float | None:
+    from .tasks import objective, run_task
 
     try:
-        run_task(cfg)
+        return objective(cfg, run_task(cfg))  # a sweeper's value (Optuna); Hydra ignores it otherwise
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

@@ -66,3 +66,17 @@ def run_task(cfg: DictConfig) -> dict:
     path = write_results(results)
     print(f"results: {path}", file=sys.stderr)
     return results
+
+
+def objective(cfg: DictConfig, results: dict) -> float | None:
+    """``results[train.objective]`` of a training run, the value a Hydra sweeper optimises; None otherwise."""
+    key = cfg.train.get("objective")
+    if not key or results.get("task") != "train":
+        return None
+    value = results.get(key)
+    if value is None and key in results:  # e.g. episodes_to_converge of a run that did not converge
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        numeric = sorted(k for k, v in results.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
+        raise ConfigError(f"train.objective: '{key}' is not a number in results.json (one of {numeric})")
+    return float(value)

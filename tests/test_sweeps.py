@@ -1,0 +1,70 @@
+"""Hydra sweeps with the `sweeps` extra: real launcher and sweeper plugins, real training, one sqlite store."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
+
+from marl_restore.errors import ConfigError
+from marl_restore.tasks import objective
+
+SHORT = ["+experiment=ieee13_masked", "train.episodes=3", "train.solution_repeats=1", "train.progress=false"]
+
+
+def sweep(tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess, list]:
+    """A multirun into tmp_path/sweep and one store; returns the process and the store's ieee13 runs."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    cmd = [sys.executable, "-m", "marl_restore", "-m", f"hydra.sweep.dir={tmp_path}/sweep", f"tracking.uri={uri}",
+           *SHORT, *args]
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    client = MlflowClient(tracking_uri=uri)
+    return proc, client.search_runs([client.get_experiment_by_name("ieee13").experiment_id])
+
+
+def job_results(tmp_path: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((tmp_path / "sweep").glob("*/results.json"))]
+
+
+@pytest.mark.parametrize("launcher, plugin", [("parallel", "hydra_plugins.hydra_joblib_launcher"),
+                                              ("local", "hydra_plugins.hydra_submitit_launcher")])
+def test_two_job_sweep_finishes_both_runs_in_one_store(tmp_path, launcher, plugin):
+    pytest.importorskip(plugin)
+    proc, runs = sweep(tmp_path, f"hydra/launcher={launcher}", "seed=0,1")
+    assert sorted((r.data.tags["seed"], r.info.status) for r in runs) == [("0", "FINISHED"), ("1", "FINISHED")]
+    results = job_results(tmp_path)
+    assert [r["status"] for r in results] == ["complete", "complete"]
+    assert {r["mlflow_run_id"] for r in results} == {r.info.run_id for r in runs}
+    if launcher == "parallel":
+        assert "Joblib.Parallel(n_jobs=2" in proc.stdout
+    else:  # submitit ran each job as its own pickled job, with its own log
+        assert len(list((tmp_path / "sweep" / ".submitit").glob("*/*_log.out"))) == 2
+
+
+def test_optuna_sweeper_minimises_the_returned_objective(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    _, runs = sweep(tmp_path, "hydra/sweeper=optuna_lr", "hydra.sweeper.n_trials=2")
+    assert [r.info.status for r in runs] == ["FINISHED", "FINISHED"]
+    assert len({r.data.params["agent.lr"] for r in runs}) == 2  # two sampled learning rates
+    best = yaml.safe_load((tmp_path / "sweep" / "optimization_results.yaml").read_text())
+    by_lr = {float(r.data.params["agent.lr"]): r.data.metrics["optimality_gap"] for r in runs}
+    assert best["best_value"] == pytest.approx(min(by_lr.values()))
+    assert by_lr[best["best_params"]["agent.lr"]] == pytest.approx(best["best_value"])
+
+
+def test_objective_is_a_results_key_of_a_training_run():
+    cfg = OmegaConf.create({"train": {"objective": "optimality_gap"}})
+    assert objective(cfg, {"task": "train", "optimality_gap": 0.25}) == 0.25
+    assert objective(cfg, {"task": "optimum", "optimum_kw": 2563.0}) is None  # not a training task
+    assert objective(OmegaConf.create({"train": {"objective": "episodes_to_converge"}}),
+                     {"task": "train", "episodes_to_converge": None}) is None  # did not converge
+    assert objective(OmegaConf.create({"train": {"objective": None}}), {"task": "train", "optimality_gap": 0.25}) is None
+    with pytest.raises(ConfigError, match="train.objective: 'gap' is not a number.*optimality_gap"):
+        objective(OmegaConf.create({"train": {"objective": "gap"}}), {"task": "train", "optimality_gap": 0.25})

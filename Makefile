@@ -4,6 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-$(shell sha256sum pyproject.toml | cut -c1-12)
 ARGS ?=
+UI_PORT ?= 5000
 
 .PHONY: setup run test test-all ui benchmark clean
 
@@ -12,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, pinned, so no other requirement pulls a multi-GB CUDA build by accident
 	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,sweeps]"
 	rm -f $(VENV)/.installed-*
 	touch $(STAMP)
 
@@ -28,7 +29,9 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q -m "slow or not slow" $(ARGS)
 
 ui: $(STAMP)
-	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db
+	@echo "MLflow UI: open http://127.0.0.1:$(UI_PORT) ; pick an experiment (a feeder, e.g. ieee13), then the"
+	@echo "'Model training' view: MLflow 3 opens experiments in its GenAI view, where training runs are not listed."
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --port $(UI_PORT)
 
 benchmark: $(STAMP)   # e.g. make benchmark ARGS='+experiment=ieee8500_masked'
 	$(PY) -m marl_restore task=benchmark $(ARGS)

@@ -91,6 +91,7 @@ class TrainConfig:
     torch_threads: int = number(ge=1)
     solution_repeats: int = number(ge=1)
     progress: bool = MISSING
+    objective: Optional[str] = MISSING  # results.json key a sweeper optimises (Hydra's return value)
 
     def check(self) -> str | None:
         if self.eps_min > self.eps_max:

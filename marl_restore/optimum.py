@@ -18,7 +18,6 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
-from .build import make_grid
 from .config import Config
 from .errors import ConfigError
 from .grid import RestorationGrid
@@ -61,6 +60,7 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
     best = found["best"]
     return {
         "feeder": grid.spec.name,
+        "description": grid.spec.description,
         "coupling": grid.spec.coupling,
         "method": found["method"],
         "feasible": best.feasible,  # False only when no state at all passes (nothing restorable)
@@ -226,7 +226,7 @@ def optimum_from_config(grid: RestorationGrid, cfg: Config) -> dict:
 
 
 def optimum_task(cfg: Config) -> dict:
-    grid = make_grid(cfg)
+    grid = RestorationGrid.from_config(cfg)
     start = time.perf_counter()
     summary = optimum_from_config(grid, cfg)
     summary = {"task": "optimum", **_plain(summary), "seconds": summary.get("seconds", time.perf_counter() - start),

@@ -38,7 +38,7 @@ def _benchmark(cfg: Config) -> dict:
 
 
 def _report(cfg: Config) -> dict:
-    from .loops.report import report_task
+    from .tracking.report import report_task
 
     return report_task(cfg)
 
@@ -50,7 +50,7 @@ def _check(cfg: Config) -> dict:
 
 
 def _feeder_map(cfg: Config) -> dict:
-    from .maps import feeder_map_task
+    from .viz.maps import feeder_map_task
 
     return feeder_map_task(cfg)
 

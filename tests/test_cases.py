@@ -7,9 +7,9 @@ import pytest
 import yaml
 
 from marl_restore.grid import RestorationGrid, SpecError, load_spec, parse_spec
-from marl_restore.grid.partition import build, render
+from marl_restore.cases.partition import build, render
 from marl_restore.grid.spec import spec_path
-from marl_restore.maps import draw_feeder_map
+from marl_restore.viz.maps import draw_feeder_map
 
 PAPER = {  # Vu et al., Sec. III-B/C: microgrids, breakers per microgrid, DER kW, controllable kW
     "ieee123": {"breakers": [10, 5, 3, 3, 5], "der_kw": 2400.0, "controllable_kw": 3025.0},

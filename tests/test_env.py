@@ -14,9 +14,8 @@ from hypothesis import strategies as st
 from torchrl.envs import ParallelEnv, SerialEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from marl_restore.build import env_factory, make_env
 from marl_restore.config import compose
-from marl_restore.env import RestorationEnv
+from marl_restore.env import RestorationEnv, env_factory, make_env
 from marl_restore.errors import ConfigError
 from marl_restore.grid import RestorationGrid, SpecError, parse_spec
 from marl_restore.grid.spec import spec_path

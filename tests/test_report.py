@@ -7,7 +7,7 @@ import sys
 
 from mlflow.tracking import MlflowClient
 
-from marl_restore.loops.report import format_table, summarize
+from marl_restore.tracking.report import format_table, summarize
 
 
 def test_report_rebuilds_the_run_from_the_store(tmp_path):

@@ -36,7 +36,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..config import EnvConfig, group_defaults, merged
+from ..config import Config, EnvConfig, group_defaults, merged
 from ..errors import ConfigError
 from ..grid import FeederSpec, RestorationGrid, SpecError
 from .actions import JointActions
@@ -44,6 +44,17 @@ from .actions import JointActions
 CENTRAL = "central"
 ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
              "reward", "done", "terminated", "truncated", "next")
+
+
+def make_env(cfg: Config, grid: RestorationGrid | None = None) -> "RestorationEnv":
+    """The env of a config's ``feeder``, ``feeders`` and ``env`` sections, with its own OpenDSS engine
+    (or on ``grid``, one built with other options)."""
+    return RestorationEnv(grid or RestorationGrid.from_config(cfg), cfg.env)
+
+
+def env_factory(cfg: Config):
+    """A picklable no-argument callable that builds the env: for SerialEnv, ParallelEnv and collectors."""
+    return functools.partial(make_env, cfg)
 
 
 class RestorationEnv(EnvBase):

@@ -52,6 +52,15 @@ class RestorationGrid(PowerFlow, Circuit):
         self._budget_cached = functools.lru_cache(maxsize=cache_size)(lambda s: not self.over_budget(s))
         self.reset()
 
+    @classmethod
+    def from_config(cls, cfg, **overrides) -> "RestorationGrid":
+        """The grid of a :class:`marl_restore.config.Config`'s ``feeder`` and ``feeders`` sections;
+        ``overrides``: other keywords (the benchmark's)."""
+        feeder = cfg.feeder
+        kwargs = {"feeders_root": cfg.feeders.root, "verify_feeders": cfg.feeders.verify, "coupling": feeder.coupling,
+                  "der_rating": feeder.der_rating, "weights": feeder.weights, "cache_size": feeder.cache_size}
+        return cls(feeder.spec, **{**kwargs, **overrides})
+
     def within_budget(self, state) -> bool:
         """``not over_budget(state)``, cached: the necessary condition alone, no power flow
         (always True when the grid was built with ``budget_screen=False``)."""

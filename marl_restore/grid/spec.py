@@ -94,6 +94,7 @@ class FeederSpec:
     # constant_power: restored loads draw their rated kW/kvar (the paper's power balance, eq. 2b);
     # stock: keep each load's own OpenDSS model (voltage-dependent loads draw less when voltage sags)
     load_model: str = "constant_power"
+    description: str = ""
     source: str = "spec"  # file the spec came from, for error messages
 
     @property
@@ -290,6 +291,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         controls=controls,
         bus_coords=bus_coords,
         load_model=_choice(f"{source}: load_model", data.get("load_model", "constant_power"), LOAD_MODELS),
+        description=str(data.get("description") or ""),
         source=source,
     )
 

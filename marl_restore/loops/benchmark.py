@@ -22,7 +22,8 @@ import time
 import torch
 from torchrl.envs.utils import step_mdp
 
-from ..build import make_env, make_grid
+from ..env import make_env
+from ..grid import RestorationGrid
 from ..config import BenchmarkConfig, Config
 from ..optimum import solve_optimum
 from .evaluate import decentralized_rollout
@@ -101,7 +102,7 @@ def optimum_figures(fast_grid, naive_grid, cfg: Config) -> dict:
 
 def measure(cfg: Config, grid_kwargs: dict, bcfg: BenchmarkConfig):
     start = time.perf_counter()
-    env = make_env(cfg, make_grid(cfg, **grid_kwargs))
+    env = make_env(cfg, RestorationGrid.from_config(cfg, **grid_kwargs))
     row = {"mask_check": env.mask_check, "cache_size": cfg.feeder.cache_size,
            "budget_screen": env.grid.budget_screen, "build_seconds": time.perf_counter() - start}
     env.cache_clear()

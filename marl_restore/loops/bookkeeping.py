@@ -18,7 +18,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from ..config import Config
-from ..figures import sequence_csv, sequence_plot, training_curve
+from ..viz.figures import sequence_csv, sequence_plot, training_curve
 from ..results import write_results
 from .evaluate import decentralized_rollout
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..build import make_grid
 from ..config import Config
 from ..errors import ConfigError
+from ..grid import RestorationGrid
 
 
 def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
@@ -54,7 +54,7 @@ def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
 
 
 def check_task(cfg: Config) -> dict:
-    grid = make_grid(cfg)
+    grid = RestorationGrid.from_config(cfg)
     states = read_plan(cfg.plan, grid.breaker_names)
     rows = []
     for k, state in enumerate(states):

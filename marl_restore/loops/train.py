@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
 from ..agents import JointEpsilonGreedy, make_agents
-from ..build import make_env
+from ..env import make_env
 from ..config import Config, TrainConfig
 from ..optimum import optimum_from_config
 from ..results import run_dir

@@ -15,11 +15,10 @@ import os
 import time
 from pathlib import Path
 
-import mlflow
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
-from .config import Config
+from ..config import Config
 
 MAX_BATCH = 1000  # MLflow's limit of metrics per log_batch call
 
@@ -128,9 +127,3 @@ class Tracker:
         else:
             self.end("FAILED")
         return False
-
-
-def open_store(uri: str) -> MlflowClient:
-    """A client on a store, for reports and tests."""
-    mlflow.set_tracking_uri(uri)
-    return MlflowClient(tracking_uri=uri)

@@ -9,7 +9,7 @@ import statistics
 
 from mlflow.tracking import MlflowClient
 from ..config import Config
-from ..tracking import tracking_uri
+from .store import tracking_uri
 
 COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes_to_converge", "violations_train",
            "violations_eval", "train_seconds", "solution_seconds")

@@ -13,7 +13,7 @@ import networkx as nx  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from .grid import RestorationGrid  # noqa: E402
+from ..grid import RestorationGrid  # noqa: E402
 
 OUTSIDE = "#b0b0b0"  # buses in no microgrid
 
@@ -145,14 +145,13 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
 def feeder_map_task(cfg) -> dict:
     """``task=feeder_map``: the case's map (``map.state``: the verified optimum, the post-outage
     state, or the layout only) as feeder_map.png in the run directory."""
-    from .build import make_grid
-    from .results import run_dir
+    from ..results import run_dir
 
     which = cfg.map.state
-    grid = make_grid(cfg)
+    grid = RestorationGrid.from_config(cfg)
     state, extra = None, {}
     if which == "optimum":
-        from .optimum import optimum_from_config
+        from ..optimum import optimum_from_config
 
         found = optimum_from_config(grid, cfg)
         state = tuple(found["optimum_state"])

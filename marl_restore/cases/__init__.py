@@ -1,0 +1,1 @@
+"""Offline tools that write the committed restoration cases (``feeders/*.yaml``)."""

@@ -1,0 +1,1 @@
+"""Pictures derived from the feeder data and the runs: feeder maps, training curves, switching sequences."""

@@ -40,7 +40,7 @@ CASES = {
     "bad coupling mode": (lambda d: d["coupling"].update(mode="meshed"), "coupling.mode: 'meshed'"),
     "inverted voltage band": (lambda d: d["limits"].update(voltage_pu=[1.05, 0.95]), "limits.voltage_pu"),
     "unknown DER in a microgrid": (lambda d: d["microgrids"][0].update(ders=["pv9"]), "unknown DER 'pv9'"),
-    "negative kW": (lambda d: d["ders"][0].update(kw=-5), "ders[0].kw: must be >= 0"),
+    "negative kW": (lambda d: d["ders"][0].update(kw=-5), "ders[0].kw: must be > 0, got -5"),
 }
 
 

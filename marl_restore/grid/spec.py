@@ -1,13 +1,16 @@
 """Feeder specs: a stock OpenDSS feeder turned into a restoration case (``feeders/*.yaml``).
 
-Structural checks happen here (keys, types, duplicates); names of buses, lines and loads are
-checked against the compiled circuit by :class:`marl_restore.grid.RestorationGrid`.
+Structural checks happen here (keys, types, duplicates, OpenDSS name characters, every DER in a
+microgrid, every microgrid with a grid-forming unit, every switched element used once); names of
+buses, lines and loads are checked against the compiled circuit by
+:class:`marl_restore.grid.RestorationGrid`.
 Every error is a :class:`SpecError` whose one-line message names the file and the key.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -26,6 +29,30 @@ WEIGHT_MODES = ("spec", "uniform")  # spec: the priority weights as written; uni
 
 class SpecError(ValueError):
     """A feeder spec is wrong. The message names the file and the key."""
+
+
+# Every name and path of a spec ends up in an OpenDSS command line (``new generator.{name} bus1={bus}.1.2.3``,
+# ``compile "{master}"``), where spaces, '=', quotes, brackets, '!' and '//' comments, '@' variables and
+# '.' (class.name, bus.node) have a meaning. Names are held to the characters the stock feeders use.
+_NAME = "[a-z0-9_-]+"
+_PART = r"(?!\.\.?(/|$))[a-z0-9_.-]+"  # a path component, not . or ..
+DSS_FORMS = {  # form -> (pattern, what the value is not)
+    "name": (_NAME, "an OpenDSS name (letters, digits, _ - only)"),
+    "bus": (rf"{_NAME}(\.[0-9]+)*", "an OpenDSS bus (letters, digits, _ - then optional .node numbers)"),
+    "element": (rf"[a-z]+\.{_NAME}", "an OpenDSS element (Class.name such as Line.sw1; letters, digits, _ - only)"),
+    "line": (rf"(line\.)?{_NAME}", "an OpenDSS line (name or Line.name; letters, digits, _ - only)"),
+    "path": (rf"{_PART}(/{_PART})+", "a file inside the feeder root (folder/file, no leading / or ..; "
+                                     "letters, digits, _ - . only)"),
+}
+
+
+def dss_name(where: str, value, form: str = "name") -> str:
+    """``value`` checked against one of :data:`DSS_FORMS`; names come back lower case, paths as written."""
+    pattern, kind = DSS_FORMS[form]
+    text = str(value) if isinstance(value, (str, int)) and not isinstance(value, bool) else None
+    if text is None or not re.fullmatch(pattern, text, re.ASCII | re.IGNORECASE):
+        raise SpecError(f"{where}: {value!r} is not {kind}")
+    return text if form == "path" else text.lower()
 
 
 @dataclass(frozen=True)
@@ -139,9 +166,11 @@ def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset())
     return data
 
 
-def _number(where: str, value, positive: bool = False) -> float:
+def _number(where: str, value, positive: bool = False, nonzero: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{where}: expected a number, got {value!r}")
+    if nonzero and not value > 0:
+        raise SpecError(f"{where}: must be > 0, got {value!r}")
     if positive and value < 0:
         raise SpecError(f"{where}: must be >= 0, got {value!r}")
     return float(value)
@@ -153,21 +182,21 @@ def _choice(where: str, value, choices) -> str:
     return value
 
 
-def _name_list(where: str, value) -> tuple[str, ...]:
+def _name_list(where: str, value, form: str = "name") -> tuple[str, ...]:
     if value is None:
         return ()
-    if not isinstance(value, list) or not all(isinstance(v, (str, int)) for v in value):
+    if not isinstance(value, list):
         raise SpecError(f"{where}: expected a list of names")
-    return tuple(str(v).lower() for v in value)
+    return tuple(dss_name(f"{where}[{i}]", v, form) for i, v in enumerate(value))
 
 
 def _load(where: str, data, default_weight: float) -> LoadSpec:
-    if isinstance(data, (str, int)):
-        return LoadSpec(str(data).lower(), None, default_weight)
+    if not isinstance(data, dict):
+        return LoadSpec(dss_name(where, data), None, default_weight)
     _keys(where, data, {"name", "kw", "weight"}, {"name"})
-    kw = None if data.get("kw") is None else _number(f"{where}.kw", data["kw"], positive=True)
+    kw = None if data.get("kw") is None else _number(f"{where}.kw", data["kw"], nonzero=True)
     weight = _number(f"{where}.weight", data.get("weight", default_weight), positive=True)
-    return LoadSpec(str(data["name"]).lower(), kw, weight)
+    return LoadSpec(dss_name(f"{where}.name", data["name"]), kw, weight)
 
 
 def _breaker(where: str, data) -> BreakerSpec:
@@ -180,26 +209,27 @@ def _breaker(where: str, data) -> BreakerSpec:
         raise SpecError(f"{where}.loads: a new switch needs at least one load")
     line = data.get("line")
     return BreakerSpec(
-        name=str(data["name"]).lower(),
+        name=dss_name(f"{where}.name", data["name"]),
         loads=tuple(_load(f"{where}.loads[{i}]", ld, weight) for i, ld in enumerate(loads)),
-        line=None if line is None else str(line).lower(),
+        line=None if line is None else dss_name(f"{where}.line", line, "line"),
         weight=weight,
     )
 
 
 def _der(where: str, data) -> DERSpec:
     _keys(where, data, {"name", "bus", "kw", "kva", "phases", "mode"}, {"name", "bus", "kw"})
-    kw = _number(f"{where}.kw", data["kw"], positive=True)
-    kva = _number(f"{where}.kva", data.get("kva", kw), positive=True)
+    kw = _number(f"{where}.kw", data["kw"], nonzero=True)
+    kva = _number(f"{where}.kva", data.get("kva", kw), nonzero=True)
     if kva < kw:
         raise SpecError(f"{where}.kva: {kva} is below kw {kw}")
     phases = data.get("phases", 3)
-    if phases not in (1, 2, 3):
+    if isinstance(phases, bool) or phases not in (1, 2, 3):
         raise SpecError(f"{where}.phases: expected 1, 2 or 3, got {phases!r}")
     mode = _choice(f"{where}.mode", data.get("mode", "pq"), DER_MODES)
     if mode == "grid_forming" and phases != 3:
         raise SpecError(f"{where}.mode: a grid-forming DER must be three-phase")
-    return DERSpec(str(data["name"]).lower(), str(data["bus"]).lower(), kw, kva, int(phases), mode)
+    return DERSpec(dss_name(f"{where}.name", data["name"]), dss_name(f"{where}.bus", data["bus"], "bus"),
+                   kw, kva, int(phases), mode)
 
 
 def parse_spec(data, source: str = "spec") -> FeederSpec:
@@ -236,56 +266,76 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
                            CAPACITOR_STATES),
     )
     bus_coords = data.get("bus_coords")
-    if bus_coords is not None and not isinstance(bus_coords, str):
-        raise SpecError(f"{source}: bus_coords: expected a file path relative to the feeder root, got {bus_coords!r}")
+    bus_coords = None if bus_coords is None else dss_name(f"{source}: bus_coords", bus_coords, "path")
 
     if not isinstance(data["ders"], list) or not data["ders"]:
         raise SpecError(f"{source}: ders: expected a non-empty list")
     ders = tuple(_der(f"{source}: ders[{i}]", d) for i, d in enumerate(data["ders"]))
-    der_names = [d.name for d in ders]
-    dup = {n for n in der_names if der_names.count(n) > 1}
-    if dup:
-        raise SpecError(f"{source}: ders: DER '{sorted(dup)[0]}' is defined twice")
+    der_mode = {}
+    for i, d in enumerate(ders):
+        if d.name in der_mode:
+            raise SpecError(f"{source}: ders[{i}].name: DER '{d.name}' is defined twice")
+        der_mode[d.name] = d.mode
 
     if not isinstance(data["microgrids"], list) or not data["microgrids"]:
         raise SpecError(f"{source}: microgrids: expected a non-empty list")
-    microgrids, owner, der_owner = [], {}, {}
+    microgrids, owner, der_owner, load_owner = [], {}, {}, {}
     for i, mg in enumerate(data["microgrids"]):
         where = f"{source}: microgrids[{i}]"
         _keys(where, mg, {"name", "breakers", "ders"}, {"name", "breakers"})
+        name = dss_name(f"{where}.name", mg["name"])
+        if name in (m.name for m in microgrids):
+            raise SpecError(f"{where}.name: microgrid '{name}' is defined twice")
         if not isinstance(mg["breakers"], list) or not mg["breakers"]:
             raise SpecError(f"{where}.breakers: expected a non-empty list")
         breakers = tuple(_breaker(f"{where}.breakers[{j}]", b) for j, b in enumerate(mg["breakers"]))
-        for b in breakers:
+        for j, b in enumerate(breakers):
             if b.name in owner:
-                raise SpecError(f"{where}.breakers: breaker '{b.name}' is already in microgrid '{owner[b.name]}'")
-            owner[b.name] = mg["name"]
+                raise SpecError(f"{where}.breakers[{j}].name: breaker '{b.name}' is already in microgrid '{owner[b.name]}'")
+            owner[b.name] = name
+            for k, ld in enumerate(b.loads):
+                if ld.name in load_owner:
+                    raise SpecError(f"{where}.breakers[{j}].loads[{k}]: load '{ld.name}' is already behind breaker "
+                                    f"'{load_owner[ld.name]}'")
+                load_owner[ld.name] = b.name
         mg_ders = _name_list(f"{where}.ders", mg.get("ders"))
         for d in mg_ders:
-            if d not in der_names:
+            if d not in der_mode:
                 raise SpecError(f"{where}.ders: unknown DER '{d}'")
             if d in der_owner:
                 raise SpecError(f"{where}.ders: DER '{d}' is already in microgrid '{der_owner[d]}'")
-            der_owner[d] = mg["name"]
-        microgrids.append(MicrogridSpec(str(mg["name"]).lower(), breakers, mg_ders))
-    mg_names = [m.name for m in microgrids]
-    if len(set(mg_names)) != len(mg_names):
-        raise SpecError(f"{source}: microgrids: duplicate microgrid name")
-    load_owner = {}
-    for b in (b for m in microgrids for b in m.breakers):
-        for ld in b.loads:
-            if ld.name in load_owner:
-                raise SpecError(f"{source}: breaker '{b.name}': load '{ld.name}' is already behind '{load_owner[ld.name]}'")
-            load_owner[ld.name] = b.name
+            der_owner[d] = name
+        if "grid_forming" not in (der_mode[d] for d in mg_ders):
+            raise SpecError(f"{where}.ders: microgrid '{name}' has no grid-forming DER (mode: grid_forming)")
+        microgrids.append(MicrogridSpec(name, breakers, mg_ders))
+    for i, d in enumerate(ders):
+        if d.name not in der_owner:
+            raise SpecError(f"{source}: ders[{i}]: DER '{d.name}' is in no microgrid (list it in a microgrid's ders)")
+
+    outage = _name_list(f"{source}: outage", data["outage"], "element")
+    ties = _name_list(f"{source}: coupling.ties", coupling.get("ties"), "element")
+    # Each switched OpenDSS element once: an outage element that is also a tie, a line that is two breakers,
+    # or a new switch named like a grid-forming link would make switches alias each other.
+    elements = [(f"outage[{i}]", e) for i, e in enumerate(outage)]
+    elements += [(f"coupling.ties[{i}]", e) for i, e in enumerate(ties)]
+    elements += [(f"microgrids[{i}].breakers[{j}].{'line' if b.line else 'name'}",
+                  "line." + (b.line or b.name).removeprefix("line."))
+                 for i, m in enumerate(microgrids) for j, b in enumerate(m.breakers)]
+    elements += [(f"ders[{i}].name", f"line.{d.name}_gfm") for i, d in enumerate(ders) if d.mode == "grid_forming"]
+    first = {}
+    for key, element in elements:
+        if element in first:
+            raise SpecError(f"{source}: {key}: element '{element}' is also {first[element]}")
+        first[element] = key
 
     return FeederSpec(
-        name=str(data["name"]),
-        master=str(data["master"]),
-        outage=_name_list(f"{source}: outage", data["outage"]),
+        name=dss_name(f"{source}: name", data["name"]),
+        master=dss_name(f"{source}: master", data["master"], "path"),
+        outage=outage,
         microgrids=tuple(microgrids),
         ders=ders,
         coupling=mode,
-        ties=_name_list(f"{source}: coupling.ties", coupling.get("ties")),
+        ties=ties,
         limits=limits,
         controls=controls,
         bus_coords=bus_coords,

@@ -91,7 +91,7 @@ def test_cli_unknown_task(tmp_path):
 
 
 def test_no_index_and_no_cache_says_how_to_point_at_a_local_copy(tmp_path):
-    env = {"MARL_RESTORE_FEEDERS": str(tmp_path / "empty"), "PIP_NO_INDEX": "1", "PIP_FIND_LINKS": ""}
+    env = {"XDG_CACHE_HOME": str(tmp_path / "xdg"), "MARL_RESTORE_FEEDERS": "", "PIP_NO_INDEX": "1", "PIP_FIND_LINKS": ""}
     proc = run_cli("task=fetch_feeders", f"hydra.run.dir={tmp_path}/run", env=env, cwd=tmp_path)
     assert proc.returncode == 2
     assert "MARL_RESTORE_FEEDERS" in proc.stderr and "feeders.root" in proc.stderr

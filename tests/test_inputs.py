@@ -114,3 +114,12 @@ def test_load_model_is_read_from_the_spec(tmp_path):
     assert stock.load_model == "stock" and load_spec("ieee13").load_model == "constant_power"
     with pytest.raises(SpecError, match="load_model: 'zip'"):
         load_spec(write_variant(tmp_path, lambda d: set_key(d, "load_model", "zip")))
+
+
+def test_a_new_switch_named_like_a_stock_line_is_refused(tmp_path):
+    data = yaml.safe_load(spec_path("ieee13").read_text())
+    data["microgrids"][0]["breakers"][0]["name"] = "632645"  # the stock Line.632645
+    path = tmp_path / "renamed.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(SpecError, match="breakers.632645.name: a new switch may not take the name"):
+        RestorationGrid(load_spec(path))

@@ -104,6 +104,7 @@ class RestorationEnv(EnvBase):
                 if name in ROOT_KEYS:
                     raise SpecError(f"{g.spec.source}: microgrids: name '{name}' is reserved by the environment")
         self.actions = JointActions(group_breakers, self.noop)
+        self._reward_scale = 1.0 / g.total_weighted if g.total_weighted > 0 else 0.0
         self.group_breakers, self.group_names = self.actions.group_breakers, self.actions.group_names
         self.n_actions = self.actions.n_actions
         self._feeder_mask = functools.lru_cache(maxsize=g.cache_info().maxsize)(self._solve_feeder_mask)
@@ -232,7 +233,7 @@ class RestorationEnv(EnvBase):
             reward = self.penalty
         else:
             self._state, self._result = nxt, result
-            reward = result.restored_weighted / self.grid.total_weighted
+            reward = result.restored_weighted * self._reward_scale
         self._t += 1
         terminated = violation and self.end_on_violation
         truncated = self._t >= self.horizon

@@ -101,6 +101,9 @@ class Circuit(Topology):
         for b in spec.breakers:
             if b.line and b.line.removeprefix("line.") not in lines:
                 raise self._error(f"breakers.{b.name}.line", f"unknown line '{b.line}'")
+            if not b.line and b.name in lines:
+                raise self._error(f"breakers.{b.name}.name", f"a new switch may not take the name of the existing "
+                                  f"line '{b.name}' (it would redefine it)")
             for ld in b.loads:
                 if ld.name not in loads:
                     raise self._error(f"breakers.{b.name}.loads", f"unknown load '{ld.name}'")

@@ -57,8 +57,10 @@ def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value
     return moves
 
 
-def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] = frozenset()) -> dict:
-    """The look-ahead greedy from the post-outage state. ``forbidden``: breakers that may not close."""
+def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None) -> dict:
+    """The look-ahead greedy from the post-outage state, on the grid's active scenario. ``forbidden``:
+    breakers that may not close (default: the scenario's out-of-service ones)."""
+    forbidden = grid.forbidden if forbidden is None else forbidden
     start = time.perf_counter()
     graph = _section_graph(grid)
     per_load = grid.load_rated_kw * grid.load_weight

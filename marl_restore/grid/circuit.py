@@ -239,7 +239,8 @@ class Circuit(Topology):
 
         # DERs
         self.der_section = [section_of[d.bus.split(".")[0]] for d in spec.ders]
-        self.der_kw_cap = np.array([d.kw for d in spec.ders])
+        self.base_der_kw = np.array([d.kw for d in spec.ders])
+        self.der_kw_cap = self.base_der_kw.copy()  # what a scenario's DERs can give (available kW)
         self.der_kva_cap = np.array([d.kva for d in spec.ders])
         self._gfm = [d.mode == "grid_forming" for d in spec.ders]
         self.bus_coords = {}  # bus -> (x, y) from the feeder's BusCoords, for maps
@@ -312,9 +313,13 @@ class Circuit(Topology):
             dss.Loads.Name(n)
             rated.append(dss.Loads.kW())
             kvar.append(dss.Loads.kvar())
-        self.load_rated_kw = np.array(rated)
-        self.load_rated_kvar = np.array(kvar)
-        self.load_weight = np.array([weights.get(n, 1.0) for n in self.load_names])
+        # The base case; a scenario (RestorationGrid.set_scenario) scales these into the current ones.
+        self.base_load_kw, self.base_load_kvar = np.array(rated), np.array(kvar)
+        self.base_load_weight = np.array([weights.get(n, 1.0) for n in self.load_names])
+        self.load_rated_kw, self.load_rated_kvar = self.base_load_kw.copy(), self.base_load_kvar.copy()
+        self.load_weight = self.base_load_weight.copy()
+        owner = {n: b for b, names in enumerate(self.breaker_loads) for n in names}
+        self.load_breaker = np.array([owner.get(n, -1) for n in self.load_names])  # -1: always on
         for name in set(load_bus) - set(self.load_names):
             self._cmd(f"load.{name}.enabled=false")
         if spec.load_model == "constant_power":

@@ -22,8 +22,11 @@ import dataclasses
 import functools
 from pathlib import Path
 
+import numpy as np
+
 from .circuit import Circuit
-from .powerflow import GridResult, PowerFlow
+from .powerflow import GridResult, PowerFlow, violation
+from .scenario import Scenario
 from .spec import FeederSpec, load_spec
 
 __all__ = ["GridResult", "RestorationGrid"]
@@ -45,11 +48,14 @@ class RestorationGrid(PowerFlow, Circuit):
         self.budget_screen = bool(budget_screen)
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
-        # Two cache levels: breaker state -> result, and the solve per electrically distinct state.
-        self._solve_cached = functools.lru_cache(maxsize=cache_size)(self._solve)
-        self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(self._evaluate)
-        self._feasible_cached = functools.lru_cache(maxsize=cache_size)(self._feasible)
-        self._budget_cached = functools.lru_cache(maxsize=cache_size)(lambda s: not self.over_budget(s))
+        self.scenario, self.forbidden = Scenario(), frozenset()
+        # Two cache levels, both keyed by the scenario too: breaker state -> result, and the solve per
+        # electrically distinct state.
+        self._solve_cached = functools.lru_cache(maxsize=cache_size)(lambda key, s: self._solve(s))
+        self._evaluate_cached = functools.lru_cache(maxsize=cache_size)(lambda key, s: self._evaluate(s))
+        self._feasible_cached = functools.lru_cache(maxsize=cache_size)(lambda key, s: self._feasible(s))
+        self._budget_cached = functools.lru_cache(maxsize=cache_size)(
+            lambda key, s: not self.over_budget(s) and not self._out_of_service(s))
         self.reset()
 
     @classmethod
@@ -61,14 +67,42 @@ class RestorationGrid(PowerFlow, Circuit):
                   "der_rating": feeder.der_rating, "weights": feeder.weights, "cache_size": feeder.cache_size}
         return cls(feeder.spec, **{**kwargs, **overrides})
 
+    def set_scenario(self, scenario: Scenario) -> None:
+        """Make ``scenario`` the active one: DER available kW, load demand (written to OpenDSS), priority
+        weights and the breakers that may not close. Results stay cached per scenario."""
+        n_der, n_load = len(self.der_names), len(self.load_names)
+        for name, values, n in (("der_available", scenario.der_available, n_der),
+                                ("load_scale", scenario.load_scale, n_load), ("weights", scenario.weights, n_load)):
+            if values is not None and len(values) != n:
+                raise ValueError(f"scenario.{name}: {len(values)} values, the case has {n}")
+        bad = [s for s in scenario.faulted if not 0 <= s < self.n_sections] + [
+            b for b in scenario.stuck_open if not 0 <= b < len(self.breaker_names)]
+        if bad:
+            raise ValueError(f"scenario: section or breaker index {bad[0]} is outside the case")
+        self.der_kw_cap = self.base_der_kw * np.asarray(scenario.der_available or np.ones(n_der))
+        scale = np.asarray(scenario.load_scale or np.ones(n_load))
+        kw, kvar = self.base_load_kw * scale, self.base_load_kvar * scale
+        for i in np.flatnonzero((kw != self.load_rated_kw) | (kvar != self.load_rated_kvar)):
+            self.dss.Loads.Name(self.load_names[i])
+            self.dss.Loads.kW(float(kw[i]))
+            self.dss.Loads.kvar(float(kvar[i]))
+        self.load_rated_kw, self.load_rated_kvar = kw, kvar
+        self.load_weight = np.asarray(scenario.weights) if scenario.weights is not None else self.base_load_weight
+        self.forbidden = frozenset(scenario.stuck_open) | {
+            b for b, ends in enumerate(self._breaker_ends) if set(ends) & scenario.faulted}
+        self.scenario = scenario
+
+    def _out_of_service(self, state: tuple[int, ...]) -> list[str]:
+        return [self.breaker_names[b] for b in sorted(self.forbidden) if state[b]]
+
     def within_budget(self, state) -> bool:
-        """``not over_budget(state)``, cached: the necessary condition alone, no power flow
-        (always True when the grid was built with ``budget_screen=False``)."""
-        return not self.budget_screen or self._budget_cached(tuple(int(s) for s in state))
+        """``not over_budget(state)`` and no out-of-service breaker closed, cached: the necessary
+        condition alone, no power flow (always True when built with ``budget_screen=False``)."""
+        return not self.budget_screen or self._budget_cached(self.scenario.key, tuple(int(s) for s in state))
 
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
-        return self._feasible_cached(tuple(int(s) for s in state))
+        return self._feasible_cached(self.scenario.key, tuple(int(s) for s in state))
 
     def _feasible(self, state: tuple[int, ...]) -> bool:
         return self.within_budget(state) and self.evaluate(state).feasible
@@ -77,15 +111,30 @@ class RestorationGrid(PowerFlow, Circuit):
     def evaluate(self, state) -> GridResult:
         """Cached: the same breaker state, or one with the same power flow (``canonical``), returns
         the stored result without solving again."""
-        return self._evaluate_cached(tuple(int(s) for s in state))
+        return self._evaluate_cached(self.scenario.key, tuple(int(s) for s in state))
 
     def _evaluate(self, state: tuple[int, ...]) -> GridResult:
         canonical = self.canonical(state)
-        result = self._solve_cached(canonical)
-        return result if canonical == state else dataclasses.replace(result, state=state)
+        result = self._solve_cached(self.scenario.key, canonical)
+        return self._with_service(result if canonical == state else dataclasses.replace(result, state=state))
 
     def evaluate_fresh(self, state) -> GridResult:
-        return self._solve(tuple(int(s) for s in state))
+        return self._with_service(self._solve(tuple(int(s) for s in state)))
+
+    def explain(self, state) -> list[dict]:
+        """Every violated limit of ``state``, named (see PowerFlow.explain), out-of-service breakers first."""
+        state = tuple(int(s) for s in state)
+        closed = [b for b in sorted(self.forbidden) if state[b]]
+        return [violation(f"out_of_service:{self.breaker_names[b]}", element=self._breaker_elements[b],
+                          section=self._breaker_ends[b][1]) for b in closed] + super().explain(state)
+
+    def _with_service(self, result: GridResult) -> GridResult:
+        """A closed out-of-service breaker makes any state infeasible (no power flow changes that)."""
+        closed = self._out_of_service(result.state)
+        if not closed:
+            return result
+        return dataclasses.replace(result, feasible=False,
+                                   violations=(*(f"out_of_service:{b}" for b in closed), *result.violations))
 
     def cache_info(self):
         """Hits and misses of ``evaluate`` per breaker state (``solve_cache_info``: actual solves)."""

@@ -36,7 +36,7 @@ class GridResult:
     energized_loads: tuple[str, ...]
 
 
-def _violation(limit: str, *, element: str | None = None, der: str | None = None, phase: int | None = None,
+def violation(limit: str, *, element: str | None = None, der: str | None = None, phase: int | None = None,
                value: float | None = None, limit_value: float | None = None, section: int | None = None) -> dict:
     plain = (lambda x: None if x is None else x.item() if hasattr(x, "item") else x)
     return {"limit": limit, "element": element, "der": der, "phase": plain(phase), "value": plain(value),
@@ -54,7 +54,7 @@ class PowerFlow:
         state = tuple(int(s) for s in state)
         result = self._solve(state)  # the engine now holds this state's solution
         if not result.converged:
-            return [_violation("convergence")]
+            return [violation("convergence")]
         dss, lim = self.dss, self.spec.limits
         island_of, members, reference = self._energized_islands(state)
         energized = np.isin(self._node_section, np.flatnonzero(np.isin(island_of, list(members))))
@@ -62,28 +62,28 @@ class PowerFlow:
         out = []
         for kind, bad, bound in (("voltage_low", vmag < lim.voltage_pu[0], lim.voltage_pu[0]),
                                  ("voltage_high", vmag > lim.voltage_pu[1], lim.voltage_pu[1])):
-            out += [_violation(kind, element=self._node_names[n], value=vmag[n], limit_value=bound,
+            out += [violation(kind, element=self._node_names[n], value=vmag[n], limit_value=bound,
                                section=self._node_section[n]) for n in np.flatnonzero(energized & bad)]
         pct = self._loading_pct()
         for n in np.flatnonzero(pct > 100.0):
             kind = "line_rating" if self._line_mask[n] else "transformer_rating"
-            out.append(_violation(kind, element=self._pd_names[n], value=pct[n], limit_value=100.0,
+            out.append(violation(kind, element=self._pd_names[n], value=pct[n], limit_value=100.0,
                                   section=self._pd_section[n]))
         tol = 1.0 + lim.der_tolerance
         refs = set(reference.values())
         for i, name in enumerate(self.der_names):
             section = self.der_section[i]
             if result.der_kw[i] > self.der_kw_cap[i] * tol:
-                out.append(_violation(f"der_kw:{name}", der=name, value=result.der_kw[i],
+                out.append(violation(f"der_kw:{name}", der=name, value=result.der_kw[i],
                                       limit_value=self.der_kw_cap[i], section=section))
             kva = math.hypot(result.der_kw[i], result.der_kvar[i])
             if lim.der_rating == "total" and kva > self.der_kva_cap[i] * tol:
-                out.append(_violation(f"der_kva:{name}", der=name, value=kva, limit_value=self.der_kva_cap[i],
+                out.append(violation(f"der_kva:{name}", der=name, value=kva, limit_value=self.der_kva_cap[i],
                                       section=section))
             if lim.der_rating == "per_phase":
                 dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
                 amps = dss.CktElement.CurrentsMagAng()[0:2 * len(self.der_nodes[i]):2]
-                out += [_violation(f"der_phase:{name}", der=name, phase=phase, value=a,
+                out += [violation(f"der_phase:{name}", der=name, phase=phase, value=a,
                                    limit_value=self.der_rated_amps[i], section=section)
                         for phase, a in zip(self.der_nodes[i], amps) if a > self.der_rated_amps[i] * tol]
         return out

@@ -7,11 +7,13 @@ defaults:
   - _self_
   - feeder: ieee13
   - env: default
+  - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
 
-task: train          # train | optimum | check | benchmark | report | feeder_map | fetch_feeders
+task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
+policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_local or milp
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:
@@ -24,6 +26,7 @@ train:
   repair: true         # the paper's joint-action repair during (masked) training
   exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
+  validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (most restored, no violation), not the last
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50
@@ -39,6 +42,11 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   train_episodes: 5    # training episodes (train.py's loop) at the first episode's epsilon (fully random)
   repeats: 5           # decentralized solutions timed (every step solved fresh); the median is reported
   max_seconds: 60      # cap per measurement (in practice only the naive one reaches it); steps actually done are reported
+
+scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
+  split: test
+  count: 100
+  seed: 0
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory

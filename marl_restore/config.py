@@ -52,6 +52,36 @@ class EnvConfig:
     noop: bool = MISSING
     penalty: float = number(le=0)
     end_on_violation: bool = MISSING
+    observation: str = choice("paper", "local")
+
+
+@dataclass
+class ScenarioConfig:
+    """The outage distribution (marl_restore.grid.scenario.ScenarioSampler): ``fixed`` is the spec's case."""
+
+    kind: str = choice("fixed", "random")
+    der_available: list[float] = MISSING  # [low, high]: each DER's available fraction of its kW, uniform
+    load_scale: list[float] = MISSING  # [low, high]: each load's demand multiplier, uniform
+    priority_probability: float = number(ge=0, le=1)  # a non-critical breaker section becomes a priority
+    priority_weight: list[float] = MISSING  # [low, high]: its weight, uniform
+    stuck_open: float = number(ge=0, le=1)  # a breaker is out of service
+    faulted: float = number(ge=0, le=1)  # the section behind a breaker is damaged
+
+    def check(self) -> str | None:
+        for name in ("der_available", "load_scale", "priority_weight"):
+            low, high = (getattr(self, name) + [None, None])[:2]
+            if len(getattr(self, name)) != 2 or not 0 <= low <= high:
+                return f"{name}: expected [low, high] with 0 <= low <= high, got {getattr(self, name)}"
+        return None
+
+
+@dataclass
+class ScenariosConfig:
+    """A held-out scenario set (task=evaluate): scenario ``i`` of ``split`` from ``seed``."""
+
+    split: str = choice("test", "train", "val")
+    count: int = number(ge=1)
+    seed: int = number(ge=0)
 
 
 @dataclass
@@ -84,6 +114,7 @@ class TrainConfig:
     repair: bool = MISSING  # the paper's joint-action repair while masked
     exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
     eval_every: int = number(ge=1)
+    validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
@@ -143,9 +174,12 @@ class Config:
     seed: int = number(ge=0)
     experiment_name: str = MISSING
     plan: Optional[str] = MISSING
+    policy: Optional[str] = MISSING
     feeder: FeederConfig = MISSING
     feeders: FeedersConfig = MISSING
     env: EnvConfig = MISSING
+    scenario: ScenarioConfig = MISSING
+    scenarios: ScenariosConfig = MISSING
     agent: AgentConfig = MISSING
     train: TrainConfig = MISSING
     optimum: OptimumConfig = MISSING

@@ -110,11 +110,12 @@ def feeder_file_digests(grid: RestorationGrid) -> dict[str, str | None]:
 
 
 def cache_key(grid: RestorationGrid, method: str, options: dict) -> str:
-    """SHA-256 over the parsed spec (coupling and limits included, not the path it came from), the feeder
-    files on disk, the method and its options, and the code versions."""
+    """SHA-256 over the parsed spec (coupling and limits included, not the path it came from), the active
+    scenario, the feeder files on disk, the method and its options, and the code versions."""
     spec = dataclasses.asdict(grid.spec)
     del spec["source"]
-    inputs = {"spec": spec, "feeder_files": feeder_file_digests(grid), "method": method, "options": options,
+    inputs = {"spec": spec, "scenario": grid.scenario.key, "feeder_files": feeder_file_digests(grid), "method": method,
+              "options": options,
               "model_version": OPTIMUM_MODEL_VERSION, "versions": {d: version(d) for d in KEY_DISTRIBUTIONS}}
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
 
@@ -179,7 +180,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     opts = milp_options(milp)
     # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
     key = cache_key(grid, method, opts if method == "milp" else {})
-    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{method}-{key}.json"
+    path = optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{grid.scenario.name}-{method}-{key}.json"
     entry = read_entry(path, key) if use_cache else None
     if entry is not None:
         return {**entry, "cached": True}

@@ -43,6 +43,12 @@ def _report(cfg: Config) -> dict:
     return report_task(cfg)
 
 
+def _evaluate(cfg: Config) -> dict:
+    from .loops.evaluate import evaluate_task
+
+    return evaluate_task(cfg)
+
+
 def _check(cfg: Config) -> dict:
     from .loops.check import check_task
 
@@ -57,7 +63,7 @@ def _feeder_map(cfg: Config) -> dict:
 
 TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report,
          "feeder_map": _feeder_map, "benchmark": _benchmark,
-         "check": _check}
+         "check": _check, "evaluate": _evaluate}
 
 
 def run_task(composed: DictConfig) -> dict:

@@ -1,7 +1,7 @@
 """Baselines on the real OpenDSS cases: the look-ahead greedy."""
 
 
-from marl_restore.baselines import greedy_plan
+from marl_restore.policies import greedy_plan
 from marl_restore.grid import RestorationGrid
 from marl_restore.optimum import enumerate_optimum
 

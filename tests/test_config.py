@@ -19,6 +19,7 @@ def test_experiment_composes(name):
     assert cfg.feeder.spec == feeder
     assert cfg.env.masked == ("unmasked" not in variant)
     assert cfg.env.single_agent == variant.startswith("single")
+    assert (cfg.scenario.kind == "random") == (variant == "scenarios") == (cfg.env.observation == "local")
 
 
 def test_default_is_the_short_ieee13_run():

@@ -52,6 +52,6 @@ def test_training_is_the_same_without_any_cache(tmp_path):
     cached = _train(tmp_path, "cached")
     uncached = _train(tmp_path, "uncached", "feeder.cache_size=0")
     for key in ("restored_weighted", "optimality_gap", "violations_train", "selected_episode",
-                "final_policy_weighted", "closed_breakers", "frames"):
+                "final_policy_value", "closed_breakers", "frames"):
         assert cached[key] == uncached[key], key
     assert [s["actions"] for s in cached["sequence"]] == [s["actions"] for s in uncached["sequence"]]

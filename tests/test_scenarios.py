@@ -63,7 +63,7 @@ def test_the_active_scenario_is_what_opendss_solves(grid):
 
 
 def greedy_state(grid, scenario):
-    from marl_restore.baselines import greedy_plan
+    from marl_restore.policies import greedy_plan
 
     grid.set_scenario(scenario)
     return greedy_plan(grid)["state"]

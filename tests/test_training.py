@@ -19,6 +19,7 @@ from tensordict import TensorDict
 from marl_restore.agents import JointEpsilonGreedy, epsilon, make_agents
 from marl_restore.config import AgentConfig, group_defaults
 from marl_restore.env import RestorationEnv
+from marl_restore.policies import LearnedPolicy, execute
 
 
 @pytest.fixture(scope="module", params=["power_flow", "budget"])
@@ -141,23 +142,21 @@ def test_checkpoint_restores_the_training_state(short_run):
 
 
 def test_policy_reloads_to_the_same_greedy_actions(short_run):
-    from marl_restore.loops.evaluate import decentralized_rollout
-
     results = json.loads((short_run / "run" / "results.json").read_text())
     env = RestorationEnv("ieee13")
     torch.manual_seed(123)
     reloaded, fresh = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml")), make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
     for agent in reloaded:
         agent.load_policy(short_run / "run" / "policy" / f"{agent.name}.pt")
-    replay = decentralized_rollout(env, reloaded)
+    replay = execute(env, LearnedPolicy(reloaded))
     assert [r["actions"] for r in replay["sequence"]] == [r["actions"] for r in results["sequence"]]
     assert replay["restored_weighted"] == results["restored_weighted"]
     differs = False
     for bits in range(2 ** 9):
         obs = torch.tensor([(bits >> i) & 1 for i in range(9)], dtype=torch.float32)
-        for a, b in zip(reloaded, fresh):
-            local = TensorDict({a.obs_key: obs[env.group_breakers[a.name]]}, batch_size=())
-            differs |= int(a.greedy(local.clone())[a.action_key]) != int(b.greedy(local.clone())[b.action_key])
+        for group in env.group_names:
+            local = obs[env.group_breakers[group]]
+            differs |= LearnedPolicy(reloaded)(group, local, set()) != LearnedPolicy(fresh)(group, local, set())
     assert differs  # the check can fail: an untrained network acts differently
 
 

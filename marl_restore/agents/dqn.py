@@ -31,11 +31,6 @@ class DQNAgent:
             action_key=self.action_key, action_value_key=self.value_key,
             chosen_action_value_key=(name, "chosen_action_value"),
             action_mask_key=self.mask_key)  # an unmasked env emits all-True masks: same code path
-        # Decentralized execution: the same network, local observation only, no mask.
-        self.greedy = QValueActor(
-            self.qnet, in_keys=[self.obs_key], spec=action_spec, action_space="categorical",
-            action_key=self.action_key, action_value_key=self.value_key,
-            chosen_action_value_key=(name, "chosen_action_value"))
         self.loss = DQNLoss(self.actor, delay_value=True, double_dqn=cfg.double_dqn,
                             loss_function=cfg.loss_function, action_space="categorical")
         self.loss.set_keys(action=self.action_key, action_value=self.value_key,

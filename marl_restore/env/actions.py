@@ -33,11 +33,18 @@ class JointActions:
                 nxt[self.group_breakers[k][a // 2]] = 1 - a % 2
         return tuple(nxt)
 
+    def changes(self, group: str, action: int, state: Sequence[int]) -> bool:
+        """Whether the group's action alone changes the state (not a redundant action or the no-op)."""
+        breakers = self.group_breakers[group]
+        return action < 2 * len(breakers) and int(state[breakers[action // 2]]) != 1 - action % 2
+
     def stay(self, group: str, state: Sequence[int] | torch.Tensor) -> int:
         """A redundant action (changes nothing): valid whenever the current state is feasible."""
-        if self.noop:
-            return self.n_actions[group] - 1
-        return 0 if int(state[self.group_breakers[group][0]]) == 1 else 1
+        return self.idle(group, int(state[self.group_breakers[group][0]]) == 1)
+
+    def idle(self, group: str, first_closed: bool) -> int:
+        """``stay`` from the group's own view: the no-op, or re-asserting its first breaker's status."""
+        return self.n_actions[group] - 1 if self.noop else (0 if first_closed else 1)
 
     def label(self, group: str, action: int, breaker_names: Sequence[str]) -> str:
         breakers = self.group_breakers[group]

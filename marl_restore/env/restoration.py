@@ -3,7 +3,8 @@
 One TorchRL group per agent. Multi-agent: one agent per microgrid, named after it in the spec;
 single-agent: one group ``"central"`` that controls every breaker. Per group:
 
-- ``(group, "observation")``: float32 0/1 status of the group's breakers (1 = closed), spec order.
+- ``(group, "observation")``: float32, what the agent measures in its own microgrid (``observation``:
+  ``paper``, its breakers' status, 1 = closed, spec order; ``local``, more: :mod:`.observations`).
 - ``(group, "action")``: Categorical index into [close b0, open b0, close b1, open b1, ...]
   (the paper's order), plus a final no-op when ``noop=True``.
 - ``(group, "action_mask")``: bool, which actions are valid now. An action is valid when applying
@@ -21,7 +22,8 @@ paper's sum of restored P_ij over sum of P_ij).
 A joint action that breaks a constraint is rolled back and rewarded with ``penalty`` (the paper's
 M) in both modes, so the grid never stays in a violating state; with ``end_on_violation`` the
 episode also terminates. Episodes start from the post-outage state and are truncated after
-``horizon`` steps.
+``horizon`` steps. With a scenario sampler each reset draws the next scenario of its (training)
+stream; masks, the budget screen, the joint oracle and every cache follow the active scenario.
 """
 
 from __future__ import annotations
@@ -39,7 +41,9 @@ from torchrl.envs import EnvBase
 from ..config import Config, EnvConfig, group_defaults, merged
 from ..errors import ConfigError
 from ..grid import FeederSpec, RestorationGrid, SpecError
+from ..grid.scenario import ScenarioSampler, draw_scenario
 from .actions import JointActions
+from .observations import Observer
 
 CENTRAL = "central"
 ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
@@ -47,9 +51,19 @@ ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count",
 
 
 def make_env(cfg: Config, grid: RestorationGrid | None = None) -> "RestorationEnv":
-    """The env of a config's ``feeder``, ``feeders`` and ``env`` sections, with its own OpenDSS engine
-    (or on ``grid``, one built with other options)."""
-    return RestorationEnv(grid or RestorationGrid.from_config(cfg), cfg.env)
+    """The env of a config's ``feeder``, ``feeders``, ``env`` and ``scenario`` sections (training draws
+    from the train split, seeded by ``seed``), with its own OpenDSS engine (or on ``grid``)."""
+    return RestorationEnv(grid or RestorationGrid.from_config(cfg), cfg.env, scenario=sampler(cfg, "train", cfg.seed))
+
+
+def sampler(cfg: Config, split: str, seed: int) -> ScenarioSampler | None:
+    """The ``scenario`` section's distribution for one split and seed; None when it is ``fixed``."""
+    s = cfg.scenario
+    if s.kind == "fixed":
+        return None
+    return ScenarioSampler(der_available=tuple(s.der_available), load_scale=tuple(s.load_scale),
+                           priority_probability=s.priority_probability, priority_weight=tuple(s.priority_weight),
+                           stuck_open=s.stuck_open, faulted=s.faulted, seed=seed, split=split)
 
 
 def env_factory(cfg: Config):
@@ -72,6 +86,8 @@ class RestorationEnv(EnvBase):
             do-nothing action per group); ``penalty`` (reward M of a joint action that breaks a
             constraint, which is rolled back); ``end_on_violation`` (such an action also terminates).
         grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
+        scenario: a :class:`marl_restore.grid.scenario.ScenarioSampler`; each reset draws its next
+            scenario (None: the grid's active one, the spec's case unless set otherwise).
         seed: seed of the generator ``rand_action`` uses; ``None`` draws one from torch's global RNG.
         **overrides: keys of ``config`` to replace (``RestorationEnv("ieee13", masked=False)``).
     """
@@ -79,7 +95,8 @@ class RestorationEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, grid: RestorationGrid | FeederSpec | str | Path = "ieee13", config: EnvConfig | None = None, *,
-                 grid_kwargs: Mapping | None = None, seed: int | None = None, **overrides):
+                 scenario: ScenarioSampler | None = None, grid_kwargs: Mapping | None = None, seed: int | None = None,
+                 **overrides):
         super().__init__(device="cpu", batch_size=())
         config = group_defaults(EnvConfig, "env/default.yaml", **overrides) if config is None else (
             merged(config, "env.", overrides) if overrides else config)
@@ -93,6 +110,7 @@ class RestorationEnv(EnvBase):
         self.horizon, self.masked, self.single_agent = config.horizon, config.masked, config.single_agent
         self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
         self.mask_check = config.mask_check
+        self.sampler, self.episode_index = scenario, 0
 
         g = self.grid
         n = len(g.breaker_names)
@@ -104,10 +122,15 @@ class RestorationEnv(EnvBase):
                 if name in ROOT_KEYS:
                     raise SpecError(f"{g.spec.source}: microgrids: name '{name}' is reserved by the environment")
         self.actions = JointActions(group_breakers, self.noop)
-        self._reward_scale = 1.0 / g.total_weighted if g.total_weighted > 0 else 0.0
+        der_index = {name: i for i, name in enumerate(g.der_names)}
+        group_ders = ({CENTRAL: list(range(len(g.der_names)))} if self.single_agent else
+                      {mg.name: [der_index[d] for d in mg.ders] for mg in g.spec.microgrids})
+        self.observer = Observer(g, self.actions, config.observation, group_ders)
+        self._reward_total = g.total_weighted
         self.group_breakers, self.group_names = self.actions.group_breakers, self.actions.group_names
         self.n_actions = self.actions.n_actions
-        self._feeder_mask = functools.lru_cache(maxsize=g.cache_info().maxsize)(self._solve_feeder_mask)
+        self._feeder_mask = functools.lru_cache(maxsize=g.cache_info().maxsize)(
+            lambda key, state: self._solve_feeder_mask(state))
         self._make_specs(n)
 
         self._rng = torch.Generator()
@@ -119,10 +142,10 @@ class RestorationEnv(EnvBase):
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self, n: int) -> None:
-        groups = {
-            k: Composite(observation=Binary(len(b), dtype=torch.float32),
-                         action_mask=Binary(self.n_actions[k], dtype=torch.bool))
-            for k, b in self.group_breakers.items()}
+        observation = (lambda k: Binary(self.observer.size(k), dtype=torch.float32)) if self.observer.kind == "paper" \
+            else (lambda k: Unbounded((self.observer.size(k),), dtype=torch.float32))
+        groups = {k: Composite(observation=observation(k), action_mask=Binary(self.n_actions[k], dtype=torch.bool))
+                  for k in self.group_names}
         self.observation_spec = Composite(
             **groups,
             restored_kw=Unbounded((1,), dtype=torch.float32),
@@ -150,7 +173,9 @@ class RestorationEnv(EnvBase):
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Per-group bool masks for ``state`` (default: the current state); all True when unmasked."""
-        return self.actions.masks(self._feeder_mask(self._current(state)) if self.masked else None)
+        if not self.masked:
+            return self.actions.masks(None)
+        return self.actions.masks(self._feeder_mask(self.grid.scenario.key, self._current(state)))
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.
@@ -202,7 +227,7 @@ class RestorationEnv(EnvBase):
         state = torch.tensor(self._state, dtype=torch.int8)
         masks = self.action_masks()
         # _new_unsafe skips per-leaf checks (as TorchRL's own gym wrapper does): every leaf is built here.
-        out = {k: TensorDict._new_unsafe({"observation": self.actions.observation(k, state), "action_mask": masks[k]},
+        out = {k: TensorDict._new_unsafe({"observation": self.observer(k, state, self._result), "action_mask": masks[k]},
                                          batch_size=(), device=self.device)
                for k in self.group_names}
         out.update(
@@ -215,6 +240,11 @@ class RestorationEnv(EnvBase):
         return TensorDict._new_unsafe(out, batch_size=(), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
+        if self.sampler is not None:
+            draw_scenario(self.grid, self.sampler, self.episode_index)
+        self.episode_index += 1
+        self.observer.refresh()
+        self._reward_total = self.grid.total_weighted
         self._state = self.grid.post_outage_state
         self._result = self.grid.evaluate(self._state)
         self._t = 0
@@ -233,7 +263,7 @@ class RestorationEnv(EnvBase):
             reward = self.penalty
         else:
             self._state, self._result = nxt, result
-            reward = result.restored_weighted * self._reward_scale
+            reward = result.restored_weighted / self._reward_total if self._reward_total > 0 else 0.0
         self._t += 1
         terminated = violation and self.end_on_violation
         truncated = self._t >= self.horizon

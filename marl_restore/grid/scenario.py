@@ -6,8 +6,8 @@ weight, breakers out of service (stuck open) and faulted sections (damaged: they
 no breaker may connect them). ``Scenario()`` is the base case itself.
 
 :func:`draw_scenario` draws one from a :class:`ScenarioSampler` with numpy's SeedSequence, so scenario
-``i`` of a split is the same on every machine and the splits are disjoint by construction: ``train``
-and ``test`` are separate spawn keys of the same root seed, ``(split, i)``, never the same stream.
+``i`` of a split is the same on every machine and the splits are disjoint by construction: ``train``,
+``test`` and ``val`` are separate spawn keys of the same root seed, ``(split, i)``, never the same stream.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SPLITS = {"train": 0, "test": 1}
+SPLITS = {"train": 0, "test": 1, "val": 2}  # val: the training run's own checks
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from ..env import make_env
 from ..grid import RestorationGrid
 from ..config import BenchmarkConfig, Config
 from ..optimum import solve_optimum
-from .evaluate import decentralized_rollout
+from ..policies import LearnedPolicy, execute
 from .train import learn_from, make_learner, seed_everything
 
 def configurations(cfg: Config) -> list[tuple[str, Config, dict]]:
@@ -78,7 +78,7 @@ def training(env, cfg: Config, episodes: int, max_seconds: float):
 def solution(env, agents, repeats: int) -> dict:
     """Median seconds of the decentralized solution (every step solved fresh in OpenDSS), its steps
     and restored weighted load (the same in every repetition: the policy is greedy)."""
-    runs = [decentralized_rollout(env, agents, fresh=True) for _ in range(repeats)]
+    runs = [execute(env, LearnedPolicy(agents), fresh=True) for _ in range(repeats)]
     return {"solution_seconds": statistics.median(r["solution_seconds"] for r in runs),
             "solution_steps": len(runs[0]["sequence"]), "solution_restored_weighted": runs[0]["restored_weighted"]}
 

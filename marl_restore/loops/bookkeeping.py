@@ -6,6 +6,7 @@ final decentralized evaluation, results.json and the run's artifacts.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import random
 import statistics
 import sys
@@ -18,9 +19,10 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from ..config import Config
+from ..grid.scenario import Scenario, draw_scenario
 from ..viz.figures import sequence_csv, sequence_plot, training_curve
 from ..results import write_results
-from .evaluate import decentralized_rollout
+from ..policies import LearnedPolicy, execute
 
 
 def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
@@ -53,6 +55,7 @@ class RunBook:
         self.violations_train = self.frames = 0
         self.converged_at, self.best = None, None
         self.start_clock()
+        self.validation = self._validation_scenarios()
         self.bar = tqdm(total=cfg.train.episodes, desc=cfg.experiment_name, unit="ep", file=sys.stderr,
                         disable=not cfg.train.progress, mininterval=1.0)
 
@@ -92,17 +95,49 @@ class RunBook:
                              eps=f"{self.selector.eps:.3f}")
         return {**{k: v for k, v in row.items() if k != "episode"}, **{f"loss_{k}": v for k, v in losses.items()}}
 
+    def _validation_scenarios(self) -> list[Scenario] | None:
+        """With a scenario distribution, the val split's first scenarios (seeded like training)."""
+        if self.env.sampler is None:
+            return None
+        grid, active = self.env.grid, self.env.grid.scenario
+        val = dataclasses.replace(self.env.sampler, split="val")
+        scenarios = [draw_scenario(grid, val, i) for i in range(self.cfg.train.validation_scenarios)]
+        grid.set_scenario(active)
+        return scenarios
+
     def greedy_check(self, episode: int) -> dict[str, float]:
-        """The greedy decentralized policy on cached power flows; keeps the best-checked weights."""
-        check = decentralized_rollout(self.env, self.agents, fresh=False)
-        greedy, rejected = check["restored_weighted"], check["violations_eval"]
-        gap = self.gap(greedy)
-        if self.converged_at is None and gap <= self.cfg.train.target_gap and not rejected:
+        """The greedy decentralized policy on cached power flows (the case, or the validation scenarios:
+        mean share of each scenario's weighted load restored); keeps the best-checked weights."""
+        if self.validation is None:
+            check = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            greedy, rejected = check["restored_weighted"], check["rejected"]
+            gap = self.gap(greedy)
+            row = {"greedy_weighted": greedy, "greedy_rejected": rejected, "greedy_gap": gap}
+            converged = gap <= self.cfg.train.target_gap and not rejected
+        else:
+            greedy, rejected = self.validate()
+            row, converged = {"greedy_share": greedy, "greedy_rejected": rejected}, False
+        if self.converged_at is None and converged:
             self.converged_at = episode
         score = (-rejected, greedy)
         if self.cfg.train.keep_best and (self.best is None or score >= self.best[0]):  # ties: the later policy
             self.best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in self.agents])
-        return {"greedy_weighted": greedy, "greedy_violations": rejected, "greedy_gap": gap}
+        return row
+
+    def validate(self) -> tuple[float, int]:
+        """(mean share of weighted load restored, rejected joint actions) over the validation scenarios;
+        the env's active scenario is put back."""
+        grid, active = self.env.grid, self.env.grid.scenario
+        shares, rejected = [], 0
+        for scenario in self.validation:
+            grid.set_scenario(scenario)
+            self.env.observer.refresh()
+            result = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            shares.append(result["restored_weighted"] / grid.total_weighted)
+            rejected += result["rejected"]
+        grid.set_scenario(active)
+        self.env.observer.refresh()
+        return float(np.mean(shares)), rejected
 
     def checkpoint(self, episode: int | None = None) -> None:
         save_checkpoint(self.out / "checkpoints", self.agents, episode or self.results["episodes"], self.selector)
@@ -113,15 +148,22 @@ class RunBook:
         self.bar.close()
         train_seconds = time.perf_counter() - self.start
         self.checkpoint()
-        final = decentralized_rollout(self.env, self.agents, fresh=False)
+        if self.validation is None:
+            final = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            final_score, final_value = (-final["rejected"], final["restored_weighted"]), final["restored_weighted"]
+        else:
+            share, rejected = self.validate()
+            final_score, final_value = (-rejected, share), share
         selected = self.results["episodes"]
-        if self.best is not None and self.best[0] > (-final["violations_eval"], final["restored_weighted"]):
+        if self.best is not None and self.best[0] > final_score:
             selected = self.best[1]
             for agent, weights in zip(self.agents, self.best[2]):
                 agent.qnet.load_state_dict(weights)
         for agent in self.agents:  # the executed policy: Q-network weights only
             agent.save_policy(self.out / "policy" / f"{agent.name}.pt")
-        runs = [decentralized_rollout(self.env, self.agents, fresh=True)
+        self.env.grid.set_scenario(Scenario())  # the final evaluation is the spec's case (held-out sets: task=evaluate)
+        self.env.observer.refresh()
+        runs = [execute(self.env, LearnedPolicy(self.agents), fresh=True)
                 for _ in range(self.cfg.train.solution_repeats)]  # the same greedy sequence, timed again
         evaluation = runs[0]
         self.results.update({
@@ -129,8 +171,9 @@ class RunBook:
             "restored_rated_kw": evaluation["restored_rated_kw"],
             "restored_pct_of_generation": evaluation["restored_pct_of_generation"],
             "optimality_gap": self.gap(evaluation["restored_weighted"]), "violations_train": self.violations_train,
-            "violations_eval": evaluation["violations_eval"], "episodes_to_converge": self.converged_at,
-            "selected_episode": selected, "final_policy_weighted": final["restored_weighted"], "frames": self.frames,
+            "violations_eval": evaluation["violations"], "rejected_eval": evaluation["rejected"],
+            "episodes_to_converge": self.converged_at,
+            "selected_episode": selected, "final_policy_value": final_value, "frames": self.frames,
             "train_seconds": train_seconds, "solution_seconds": statistics.median(r["solution_seconds"] for r in runs),
             "closed_breakers": evaluation["closed_breakers"], "sequence": evaluation["sequence"], "status": "complete",
         })
@@ -168,5 +211,6 @@ class RunBook:
         return (f"{r['experiment']}: restored {r['restored_weighted']:.1f} weighted | {r['restored_rated_kw']:.1f} kW "
                 f"rated ({r['restored_pct_of_generation']:.2f}% of {r['available_kw']:.0f} kW), optimum "
                 f"{o['optimum_weighted']:.1f} weighted | {o['optimum_rated_kw']:.1f} kW rated ({o['method']}), gap "
-                f"{r['optimality_gap']:.4f}, violations train/eval {r['violations_train']}/{r['violations_eval']}, "
+                f"{r['optimality_gap']:.4f}, violations train/eval {r['violations_train']}/{r['violations_eval']} "
+                f"({r['rejected_eval']} rejected), "
                 f"{r['train_seconds']:.1f} s")

@@ -1,65 +1,153 @@
-"""Decentralized execution (the paper's testing phase), every step re-checked in OpenDSS.
+"""``task=evaluate``: a policy on a held-out scenario set, each scenario beside its own optimum.
 
-From the post-outage state each agent acts greedily on its local observation (its own breakers'
-status), with no mask. The joint action is applied and solved fresh in OpenDSS (no cache); a
-violating joint action is counted and rolled back, as a protection relay would refuse it. The
-sequence stops at the horizon or when the joint action changes nothing (the policy is then at a
-fixed point) or after a rolled-back joint action (it would be repeated forever).
+    python -m marl_restore task=evaluate feeder=ieee123 scenario=random policy=P \
+        scenarios.split=test scenarios.count=100 scenarios.seed=0
+
+``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``greedy`` (centralized
+look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the per-scenario optimum as a switching
+plan). Scenarios come from the command's ``scenario`` distribution (``fixed``: the spec's one case)
+and ``scenarios`` set; every policy is executed with a power-flow check before each action
+(:mod:`marl_restore.policies.execution`). Per scenario: restored weighted load, the optimum (cached,
+with its status and bound), the gap to it (and to the bound), steps, seconds, violations (executed
+violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
+scenarios.csv and gap_distribution.png sit beside it.
 """
 
 from __future__ import annotations
 
+import csv
+import dataclasses
+import statistics
 import time
+from pathlib import Path
 
-import torch
-from tensordict import TensorDict
+import numpy as np
 
-from ..agents import DQNAgent
+from ..config import Config
+from ..env import RestorationEnv, sampler
+from ..errors import ConfigError
+from ..grid import RestorationGrid
+from ..grid.scenario import Scenario, draw_scenario
+from ..optimum import optimum_from_config
+from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
+from ..policies.load import fetch_run, load_weights, run_config
+from ..results import run_dir
+from ..tracking import tracking_uri
+
+BASELINES = ("greedy", "greedy_local", "milp")
 
 
-@torch.inference_mode()
-def decentralized_rollout(env, agents: list[DQNAgent], fresh: bool = True) -> dict:
-    """``fresh=False`` reads cached power flows: for learning curves, not for reported results."""
-    grid = env.grid
-    check = grid.evaluate_fresh if fresh else grid.evaluate
-    state = grid.post_outage_state
-    current = check(state)
-    sequence, violations = [], 0
+def make_policy(cfg: Config, grid: RestorationGrid):
+    """(name, run function, the trained run's id or None): ``run()`` restores the grid's active scenario."""
+    source = cfg.policy
+    if source in ("greedy", "milp"):
+        if source == "greedy":
+            return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
+                greedy_plan(grid)), None
+        return source, lambda: milp_plan(cfg, grid), None
+    env_cfg = cfg.env
+    if source == "greedy_local":
+        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
+        return source, lambda: execute(env, GreedyLocal(env)), None
+    if not source:
+        raise ConfigError(f"policy: give a run directory, runs:/RUN_ID or one of {list(BASELINES)}")
+    folder = fetch_run(source, tracking_uri(cfg))
+    trained = run_config(folder)
+    if trained.feeder.spec != cfg.feeder.spec:
+        raise ConfigError(f"policy: {source} was trained on {trained.feeder.spec}, not {cfg.feeder.spec}")
+    from ..agents import make_agents
+
+    env = RestorationEnv(grid, trained.env)
+    agents = make_agents(env, trained.agent)
+    load_weights(agents, folder)
+    run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else None
+    return "learned", lambda: execute(env, LearnedPolicy(agents)), run_id
+
+
+def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
+    """The scenario's optimum, executed breaker by breaker: a dead section's breakers close first, then
+    the head that energizes it, heads in an order that keeps every switched-to state feasible."""
     start = time.perf_counter()
-    for step in range(1, env.horizon + 1):
-        full = torch.tensor(state)
-        actions = {}
-        for agent in agents:
-            local = TensorDict({agent.obs_key: env.actions.observation(agent.name, full)}, batch_size=())
-            actions[agent.name] = int(agent.greedy(local)[agent.action_key])
-        nxt = env.joint_next_state(actions, state)
-        if nxt == state:
-            break
-        result = check(nxt)  # the OpenDSS check of this step
-        if result.feasible:
-            state, current = nxt, result
-        else:  # rolled back; a deterministic policy would repeat it on every later step
-            violations += 1
-        sequence.append({
-            "step": step,
-            "actions": {g: env.actions.label(g, a, grid.breaker_names) for g, a in actions.items()},
-            "feasible": result.feasible,
-            "violations": list(result.violations),
-            "restored_kw": current.restored_kw,
-            "restored_weighted": current.restored_weighted,
-            "restored_rated_kw": current.restored_rated_kw,
-        })
-        if not result.feasible:
-            break
-    seconds = time.perf_counter() - start
-    return {
-        "state": list(state),
-        "closed_breakers": [b for b, s in zip(grid.breaker_names, state) if s],
-        "restored_kw": current.restored_kw,
-        "restored_weighted": current.restored_weighted,
-        "restored_rated_kw": current.restored_rated_kw,
-        "restored_pct_of_generation": 100.0 * current.restored_rated_kw / grid.available_kw,
-        "violations_eval": violations,
-        "solution_seconds": seconds,
-        "sequence": sequence,
-    }
+    target = tuple(optimum_from_config(grid, cfg)["optimum_state"])
+    energized = grid.energized_sections(grid.post_outage_state)
+    heads = [b for b, (near, _) in enumerate(grid.breaker_sections) if target[b] and near in energized]
+    states, state = [], list(grid.post_outage_state)
+    for b, on in enumerate(target):  # the dead ones first: nothing changes electrically
+        if on and b not in heads:
+            state[b] = 1
+            states.append(tuple(state))
+    while heads:
+        ok = next((h for h in heads if grid.is_feasible(state[:h] + [1] + state[h + 1:])), None)
+        for h in ([ok] if ok is not None else list(heads)):  # none alone: the rest together, one step
+            state[h] = 1
+            heads.remove(h)
+        states.append(tuple(state))
+    return execute_plan(grid, states, decision_seconds=time.perf_counter() - start)
+
+
+def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
+    if sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed) is None:
+        return [None]  # scenario=fixed: the spec's one case
+    return list(range(cfg.scenarios.count))
+
+
+def evaluate_task(cfg: Config) -> dict:
+    grid = RestorationGrid.from_config(cfg)
+    name, run, trained_run = make_policy(cfg, grid)
+    draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
+    rows = []
+    for index in scenario_list(cfg, grid):
+        scenario = Scenario() if index is None else draw_scenario(grid, draws, index)
+        grid.set_scenario(scenario)
+        optimum = optimum_from_config(grid, cfg)
+        grid.set_scenario(scenario)
+        result = run()
+        best, bound = optimum["optimum_weighted"], optimum["upper_bound_weighted"]
+        rows.append({"scenario": scenario.name, "restored_weighted": result["restored_weighted"],
+                     "restored_rated_kw": result["restored_rated_kw"], "optimum_weighted": best,
+                     "optimum_status": optimum.get("status", "optimal"), "upper_bound_weighted": bound,
+                     "gap": 1 - result["restored_weighted"] / best if best else 0.0,
+                     "gap_to_bound": 1 - result["restored_weighted"] / bound if bound else 0.0,
+                     "steps": result["steps"], "violations": result["violations"], "rejected": result["rejected"],
+                     "solution_seconds": result["solution_seconds"], "decision_seconds": result["decision_seconds"],
+                     "optimum_seconds": optimum.get("seconds", 0.0), "optimum_cached": optimum.get("cached", False)})
+    grid.set_scenario(Scenario())
+    out = run_dir()
+    write_csv(rows, out / "scenarios.csv")
+    summary = aggregate(rows)
+    gap_figure(rows, name, out / "gap_distribution.png")
+    print(f"{name} on {len(rows)} {cfg.scenarios.split} scenario(s) of {grid.spec.name}: mean gap "
+          f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
+          f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
+          f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
+    return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
+            "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
+            "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
+
+
+def aggregate(rows: list[dict]) -> dict:
+    gaps = np.array([r["gap"] for r in rows])
+    steps = sum(r["steps"] for r in rows)
+    return {"scenarios": len(rows), "mean_gap": float(gaps.mean()), "median_gap": float(np.median(gaps)),
+            "p95_gap": float(np.percentile(gaps, 95)), "worst_gap": float(gaps.max()),
+            "within_1pct": float((gaps <= 0.01).mean()), "violations": sum(r["violations"] for r in rows),
+            "rejected": sum(r["rejected"] for r in rows),
+            "rejected_share": sum(r["rejected"] for r in rows) / steps if steps else 0.0,
+            "solution_seconds_mean": statistics.mean(r["solution_seconds"] for r in rows),
+            "decision_seconds_mean": statistics.mean(r["decision_seconds"] for r in rows),
+            "optimum_seconds_mean": statistics.mean(r["optimum_seconds"] for r in rows)}
+
+
+def write_csv(rows: list[dict], path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def gap_figure(rows: list[dict], name: str, path: Path) -> Path:
+    from ..viz.figures import gap_distribution
+
+    return gap_distribution({name: [r["gap"] for r in rows]}, path)

@@ -1,4 +1,4 @@
-"""Baselines beside the learned policy, on the same grid and the same checks.
+"""Greedy baselines beside the learned policy, on the same grid and the same checks.
 
 ``greedy_plan``: the centralized look-ahead greedy. A move closes a dead section's breaker together
 with every open breaker on its path to an energized island (so load behind nested breakers is seen);
@@ -16,7 +16,9 @@ import time
 import networkx as nx
 import numpy as np
 
-from .grid import RestorationGrid
+import torch
+
+from ..grid import RestorationGrid
 
 
 def _section_graph(grid: RestorationGrid) -> nx.Graph:
@@ -88,3 +90,44 @@ def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None) 
     return {"policy": "greedy", "state": list(state), "sequence": [list(s) for s in sequence],
             "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
             "restored_kw": result.restored_kw, "checks": checks, "seconds": time.perf_counter() - start}
+
+
+class GreedyLocal:
+    """The decentralized greedy, the fair baseline for decentralized agents: each agent ranks only its
+    own open, in-service breakers by the same rule (weighted gain per kW, looking ahead along its own
+    nested breakers), from only what its ``local`` observation holds (statuses, out-of-service flags,
+    each section's demand and weight) and its microgrid's fixed layout (which of its breakers hangs
+    behind which), and asks to close the first open breaker of the best path. It ignores the shared
+    budget and relies on the execution check: a refused close is banned and the next best is asked."""
+
+    def __init__(self, env):
+        if env.observer.kind != "local":
+            raise ValueError("greedy_local reads the local observation: build the env with env.observation=local")
+        self.env = env
+        grid = env.grid
+        behind = {far: b for b, (_, far) in enumerate(grid.breaker_sections)}
+        self.parent = {}  # group -> local index -> local index of the breaker it hangs behind (same group)
+        for g, breakers in env.group_breakers.items():
+            local = {b: i for i, b in enumerate(breakers)}
+            up = {i: behind.get(grid.breaker_sections[b][0]) for i, b in enumerate(breakers)}
+            self.parent[g] = {i: local[p] for i, p in up.items() if p in local}
+
+    def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
+        n = len(self.env.group_breakers[group])
+        status, out, demand, weight = (observation[k * n:(k + 1) * n].tolist() for k in range(4))
+        best = None
+        for i in range(n):
+            path = [i]
+            while path[-1] in self.parent[group] and not status[self.parent[group][path[-1]]]:
+                path.append(self.parent[group][path[-1]])
+            first = path[-1]
+            if status[i] or any(out[j] for j in path) or 2 * first in banned:
+                continue
+            kw = sum(demand[j] for j in path)
+            gain = sum(demand[j] * weight[j] for j in path)
+            if gain <= 0:
+                continue
+            key = (gain / kw if kw > 0 else float("inf"), gain, -len(path))
+            if best is None or key > best[0]:
+                best = (key, first)
+        return 2 * best[1] if best else self.env.actions.idle(group, bool(status[0]))

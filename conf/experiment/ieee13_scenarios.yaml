@@ -1,0 +1,19 @@
+# @package _global_
+# IEEE13, two agents trained on a fresh outage scenario per episode (scenario=random: DER availability,
+# demand, drawn priorities, out-of-service breakers, faulted sections), each seeing its local
+# observation; evaluated with task=evaluate on the disjoint test split beside greedy, greedy_local and
+# the per-scenario optimum.
+defaults:
+  - override /feeder: ieee13
+  - override /scenario: random
+task: train
+experiment_name: ieee13_scenarios
+env:
+  horizon: 10
+  masked: true
+  single_agent: false
+  observation: local
+train:
+  episodes: 1500
+  eps_decay: 0.005
+  eval_every: 25

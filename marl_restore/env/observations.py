@@ -1,0 +1,54 @@
+"""What each agent observes, from its own microgrid only (decentralized execution needs nothing else).
+
+``paper``: its breakers' status (float 0/1, spec order), the paper's observation.
+``local``: that, then per breaker whether it is out of service (1 = may not close), the rated demand
+of the section behind it (kW, over the group's DER kW rating) and that section's mean priority weight
+(over the case's largest spec weight); then per own DER its available kW as a fraction of its rating
+and its present output as a fraction of what is available. DERs in one island share demand in
+proportion to available kW (droop), so that output fraction is the island's loading: a local
+measurement of the shared budget that needs no communication.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..grid import GridResult, RestorationGrid
+from .actions import JointActions
+
+KINDS = ("paper", "local")
+
+
+class Observer:
+    def __init__(self, grid: RestorationGrid, actions: JointActions, kind: str, group_ders: dict[str, list[int]]):
+        self.grid, self.actions, self.kind = grid, actions, kind
+        self.group_ders = group_ders
+        self._der_kw = {g: max(float(grid.base_der_kw[d].sum()), 1e-9) for g, d in group_ders.items()}
+        self._weight_scale = max(float(grid.base_load_weight.max()), 1.0)
+        self.refresh()
+
+    def size(self, group: str) -> int:
+        n = len(self.actions.group_breakers[group])
+        return n if self.kind == "paper" else 4 * n + 2 * len(self.group_ders[group])
+
+    def refresh(self) -> None:
+        """Per-scenario facts (call after ``grid.set_scenario``): demand, weights, out-of-service flags."""
+        g, n = self.grid, len(self.grid.breaker_names)
+        own = g.load_breaker >= 0
+        kw = np.bincount(g.load_breaker[own], weights=g.load_rated_kw[own], minlength=n)
+        weighted = np.bincount(g.load_breaker[own], weights=(g.load_rated_kw * g.load_weight)[own], minlength=n)
+        self._demand = kw
+        self._weight = np.divide(weighted, kw, out=np.zeros(n), where=kw > 0) / self._weight_scale
+        self._out = np.isin(np.arange(n), list(g.forbidden)).astype(float)
+        self._available = g.der_kw_cap / np.maximum(g.base_der_kw, 1e-9)
+
+    def __call__(self, group: str, state: torch.Tensor, result: GridResult) -> torch.Tensor:
+        status = self.actions.observation(group, state)
+        if self.kind == "paper":
+            return status
+        b, d = self.actions.group_breakers[group], self.group_ders[group]
+        output = np.asarray(result.der_kw)[d] / np.maximum(self.grid.der_kw_cap[d], 1e-9)
+        extra = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
+                                self._available[d], np.nan_to_num(output)])
+        return torch.cat([status, torch.as_tensor(extra, dtype=torch.float32)])

@@ -1,0 +1,97 @@
+"""Execution of a restoration, as an operator would run it, with a power-flow check before every action.
+
+Decentralized (:func:`execute`): from the post-outage state of the grid's active scenario, each agent
+picks an action from its own observation. The joint action is solved in OpenDSS before it is carried
+out (fresh, or cached for learning curves); an infeasible one is rejected and not executed, so no
+violating state is ever reached (``violations`` counts executed violating states: 0 by construction).
+Each agent whose action was rejected is told so, the only feedback it gets, and bans that action
+until the state changes; it then picks its next best. The sequence ends at the horizon or when the
+joint action changes nothing.
+
+Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import torch
+
+Choose = Callable[[str, torch.Tensor, set[int]], int]  # (group, observation, banned actions) -> action
+
+
+def _record(grid, state, current, sequence, rejected, seconds, decision_seconds) -> dict:
+    return {
+        "state": list(state),
+        "closed_breakers": [b for b, s in zip(grid.breaker_names, state) if s],
+        "restored_kw": current.restored_kw,
+        "restored_weighted": current.restored_weighted,
+        "restored_rated_kw": current.restored_rated_kw,
+        "restored_pct_of_generation": 100.0 * current.restored_rated_kw / grid.available_kw if grid.available_kw else 0.0,
+        "steps": len(sequence),
+        "violations": 0,
+        "rejected": rejected,
+        "solution_seconds": seconds,
+        "decision_seconds": decision_seconds,
+        "sequence": sequence,
+    }
+
+
+@torch.inference_mode()
+def execute(env, choose: Choose, fresh: bool = True) -> dict:
+    """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
+    encoding and observations). ``fresh=False`` reads cached power flows: for learning curves."""
+    grid = env.grid
+    check = grid.evaluate_fresh if fresh else grid.evaluate
+    state = grid.post_outage_state
+    current = check(state)
+    banned = {g: set() for g in env.group_names}
+    sequence, rejected, decide = [], 0, 0.0
+    start = time.perf_counter()
+    for step in range(1, env.horizon + 1):
+        full = torch.tensor(state)
+        tick = time.perf_counter()
+        actions = {g: choose(g, env.observer(g, full, current), banned[g]) for g in env.group_names}
+        decide += time.perf_counter() - tick
+        nxt = env.joint_next_state(actions, state)
+        if nxt == state:
+            break
+        result = check(nxt)  # the power-flow check before the joint action is carried out
+        if result.feasible:
+            state, current = nxt, result
+            banned = {g: set() for g in env.group_names}
+        else:
+            rejected += 1
+            for g, a in actions.items():
+                if env.actions.changes(g, a, state):
+                    banned[g].add(a)
+        sequence.append({"step": step, "actions": {g: env.actions.label(g, a, grid.breaker_names)
+                                                   for g, a in actions.items()},
+                         "executed": result.feasible, "violations": list(result.violations),
+                         "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
+                         "restored_rated_kw": current.restored_rated_kw})
+    return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
+
+
+def execute_plan(grid, states: list[tuple[int, ...]], fresh: bool = True, decision_seconds: float = 0.0) -> dict:
+    """A centralized plan: each state checked before it is switched to; a rejected one is skipped."""
+    check = grid.evaluate_fresh if fresh else grid.evaluate
+    state = grid.post_outage_state
+    current = check(state)
+    sequence, rejected = [], 0
+    start = time.perf_counter()
+    for step, nxt in enumerate(map(tuple, states), start=1):
+        result = check(nxt)
+        switched = [b for b, (a, c) in enumerate(zip(state, nxt)) if a != c]
+        if result.feasible:
+            state, current = nxt, result
+        else:
+            rejected += 1
+        sequence.append({"step": step, "actions": {"operator": ", ".join(
+            f"{'close' if nxt[b] else 'open'} {grid.breaker_names[b]}" for b in switched)},
+            "executed": result.feasible, "violations": list(result.violations), "state": list(nxt),
+            "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
+            "restored_rated_kw": current.restored_rated_kw})
+    return _record(grid, state, current, sequence, rejected, time.perf_counter() - start + decision_seconds,
+                   decision_seconds)

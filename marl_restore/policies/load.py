@@ -1,0 +1,59 @@
+"""Learned policies read back from a training run: its directory, or an MLflow run (``runs:/RUN_ID``).
+
+A run holds ``config.yaml`` (the resolved config it trained with) and ``policy/<group>.pt`` (each
+agent's Q-network weights). Weights load with ``torch.load(weights_only=True)``, so a tampered or
+foreign file is refused and never runs code.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from ..config import Config, merged
+from ..errors import ConfigError
+
+
+def fetch_run(source: str, tracking_uri: str) -> Path:
+    """A local folder holding the run's config.yaml and policy/: the directory itself, or the MLflow run's
+    artifacts downloaded into a temporary folder."""
+    if not source.startswith("runs:/"):
+        folder = Path(source)
+        if not (folder / "config.yaml").is_file() or not (folder / "policy").is_dir():
+            raise ConfigError(f"policy: {folder} is not a training run directory (no config.yaml and policy/)")
+        return folder
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    run_id = source.removeprefix("runs:/").strip("/")
+    client = MlflowClient(tracking_uri=tracking_uri)
+    target = Path(tempfile.mkdtemp(prefix="marl_restore_policy_"))
+    try:
+        client.download_artifacts(run_id, "config.yaml", str(target))
+        client.download_artifacts(run_id, "policy", str(target))
+    except MlflowException as exc:
+        raise ConfigError(f"policy: cannot read run '{run_id}' from {tracking_uri} ({str(exc).splitlines()[0]})") from None
+    return target
+
+
+def run_config(folder: Path) -> Config:
+    try:
+        data = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
+    except (OSError, OmegaConfBaseException) as exc:
+        raise ConfigError(f"policy: {folder / 'config.yaml'} is unreadable ({str(exc).splitlines()[0]})") from None
+    return merged(Config, f"{folder / 'config.yaml'}: ", data)
+
+
+def load_weights(agents, folder: Path) -> None:
+    for agent in agents:
+        path = folder / "policy" / f"{agent.name}.pt"
+        try:
+            agent.qnet.load_state_dict(torch.load(path, weights_only=True))
+        except FileNotFoundError:
+            raise ConfigError(f"policy: {path} is missing (the run's agents differ from this case's)") from None
+        except Exception as exc:  # unpickling refused, wrong shapes: never run it
+            raise ConfigError(f"policy: {path} is not a policy of this case ({type(exc).__name__})") from None

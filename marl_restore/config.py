@@ -245,6 +245,7 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> Config:
     a bad override is a ConfigError naming the key."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
+    from hydra.core.hydra_config import HydraConfig
     from hydra.errors import HydraException
 
     with initialize_config_module("marl_restore.conf", version_base="1.3"):
@@ -252,6 +253,8 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> Config:
             composed = hydra_compose("config", overrides=list(overrides))
         except (HydraException, OmegaConfBaseException) as exc:
             raise ConfigError(one_line(exc)) from None
+        finally:
+            HydraConfig.instance().cfg = None  # a composed config is not a Hydra run: no run directory
     return typed(composed)
 
 

@@ -55,3 +55,15 @@ def test_training_is_the_same_without_any_cache(tmp_path):
                 "final_policy_value", "closed_breakers", "frames"):
         assert cached[key] == uncached[key], key
     assert [s["actions"] for s in cached["sequence"]] == [s["actions"] for s in uncached["sequence"]]
+
+
+def test_a_degenerate_random_scenario_is_the_fixed_case(tmp_path):
+    """scenario=random with every range collapsed onto the spec's values draws the base case at every
+    reset: the run must equal scenario=fixed bit for bit (the scenario machinery is neutral)."""
+    fixed = _train(tmp_path, "fixed", "scenario=fixed")
+    neutral = _train(tmp_path, "neutral", "scenario=random", "scenario.der_available=[1,1]",
+                     "scenario.load_scale=[1,1]", "scenario.priority_probability=0", "scenario.stuck_open=0",
+                     "scenario.faulted=0", "train.validation_scenarios=1")
+    for key in ("restored_weighted", "violations_train", "closed_breakers", "frames"):
+        assert fixed[key] == neutral[key], key
+    assert [s["actions"] for s in fixed["sequence"]] == [s["actions"] for s in neutral["sequence"]]

@@ -2,6 +2,7 @@
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,3 +210,9 @@ def test_without_the_budget_screen_every_check_is_a_power_flow():
         assert verdicts == [grid.evaluate(s).feasible for s in states]
         assert grid.within_budget((1,) * 9) is not screen  # 3461 kW of load on 2600 kW of DERs
     assert solves[False] > solves[True]
+
+
+def test_building_a_grid_keeps_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # OpenDSS moves the process cwd on a new context and on compile
+    RestorationGrid("ieee13")
+    assert Path.cwd() == tmp_path

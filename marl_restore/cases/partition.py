@@ -36,9 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import networkx as nx
-import opendssdirect
 
-from ..grid.circuit import compile_master, series_elements
+from ..grid.circuit import compile_master, new_context, series_elements
 from ..grid.feeders import ensure_feeder
 from ..grid.spec import spec_path
 
@@ -97,7 +96,7 @@ class Topology:
 
 
 def read_topology(master: Path, fuses: Path | None = None) -> Topology:
-    dss = opendssdirect.NewContext()
+    dss = new_context()
     compile_master(dss, master)
     graph = nx.Graph()
     switches = set()

@@ -20,7 +20,17 @@ from .feeders import ensure_feeder
 from .spec import FeederSpec, SpecError
 from .topology import Topology
 
-_CWD_LOCK = threading.Lock()  # OpenDSS `compile` moves the process-wide cwd
+_CWD_LOCK = threading.Lock()  # OpenDSS moves the process-wide cwd (compile, and a new context's data path)
+
+
+def new_context():
+    """A fresh OpenDSS context, keeping the process's cwd (a new context changes to its data path)."""
+    with _CWD_LOCK:
+        cwd = os.getcwd()
+        try:
+            return opendssdirect.NewContext()
+        finally:
+            os.chdir(cwd)
 
 
 def compile_master(dss, master: Path) -> None:
@@ -53,7 +63,7 @@ class Circuit(Topology):
         self.spec = spec
         folder = ensure_feeder(spec.feeder_dir, feeders_root, verify_files=verify_feeders)
         self.feeder_root = folder.parent
-        self.dss = opendssdirect.NewContext()
+        self.dss = new_context()
         self._compile(folder.parent / spec.master)
         if spec.bus_coords:
             coords = folder.parent / spec.bus_coords

@@ -1,0 +1,106 @@
+"""task=evaluate and the policies on held-out scenarios: real OpenDSS, real TorchRL, real sqlite MLflow."""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from marl_restore.config import compose
+from marl_restore.env import RestorationEnv
+from marl_restore.errors import ConfigError
+from marl_restore.grid.scenario import ScenarioSampler
+from marl_restore.loops.evaluate import evaluate_task
+from marl_restore.policies import GreedyLocal, execute
+
+RANDOM = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), priority_probability=0.2,
+                         priority_weight=(2.0, 5.0), stuck_open=0.1, faulted=0.05, seed=3)
+
+
+def cli(tmp_path, *args):
+    return subprocess.run([sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path / 'run'}",
+                           f"tracking.uri=sqlite:///{tmp_path}/mlflow.db", "train.progress=false", *args],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("scenarios")
+    proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=6",
+               "train.validation_scenarios=2", "train.solution_repeats=1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp_path / "run"
+
+
+@pytest.mark.parametrize("policy", ["greedy", "milp", "greedy_local", "trained"])
+def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    source = str(trained) if policy == "trained" else policy
+    out = evaluate_task(compose(["scenario=random", f"policy={source}", "scenarios.count=5", "scenarios.seed=11"]))
+    assert out["scenarios"] == len(out["per_scenario"]) == 5 and out["violations"] == 0
+    assert out["policy_kind"] == ("learned" if policy == "trained" else policy)
+    assert 0 <= out["mean_gap"] <= out["worst_gap"] <= 1 and 0 <= out["within_1pct"] <= 1
+    for row in out["per_scenario"]:
+        assert row["restored_weighted"] <= row["optimum_weighted"] + 1e-6  # nothing beats the optimum
+        assert row["optimum_status"] == "optimal" and row["scenario"].startswith("test-")
+    if policy == "milp":
+        assert out["worst_gap"] == pytest.approx(0.0, abs=1e-9) and out["rejected"] == 0
+    if policy == "greedy":
+        assert out["rejected"] == 0  # every move is checked before it is taken
+    lines = (tmp_path / "scenarios.csv").read_text().splitlines()
+    assert len(lines) == 6 and lines[0].startswith("scenario,")
+    assert (tmp_path / "gap_distribution.png").stat().st_size > 5000
+
+
+def test_every_policy_sees_the_same_scenarios(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    names = {}
+    for policy in ("greedy", "milp"):
+        out = evaluate_task(compose(["scenario=random", f"policy={policy}", "scenarios.count=3"]))
+        names[policy] = [(r["scenario"], r["optimum_weighted"]) for r in out["per_scenario"]]
+    assert names["greedy"] == names["milp"]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**16), steps=st.lists(st.integers(0, 2**31), min_size=10, max_size=10))
+def test_masked_play_never_reaches_an_infeasible_state_in_random_scenarios(seed, steps):
+    env = RestorationEnv("ieee13", scenario=ScenarioSampler(**{**RANDOM.__dict__, "seed": seed}), seed=seed)
+    td = env.reset()
+    for k in steps:
+        env.set_seed(k)
+        td = env.step(env.rand_action(td))
+        nxt = td["next"]
+        assert not nxt["violation"].item()  # the joint oracle holds in every scenario ...
+        for group in env.group_names:  # ... single actions too: each is feasible under the active scenario
+            mask = nxt[group, "action_mask"]
+            for a in mask.nonzero().flatten().tolist():
+                state = env.joint_next_state({**{g: env.actions.stay(g, nxt["breaker_state"]) for g in env.group_names},
+                                              group: a}, nxt["breaker_state"])
+                assert env.grid.is_feasible(state)
+        td = td["next"] if not nxt["done"].item() else env.reset()
+
+
+def test_greedy_local_needs_the_local_observation():
+    with pytest.raises(ValueError, match="observation=local"):
+        GreedyLocal(RestorationEnv("ieee13"))
+    env = RestorationEnv("ieee13", observation="local")
+    result = execute(env, GreedyLocal(env))
+    assert result["violations"] == 0 and result["restored_weighted"] > 0
+
+
+def test_bad_policy_and_scenario_keys_are_one_error_line(tmp_path):
+    for args, message in ((["task=evaluate", f"policy={tmp_path / 'nope'}"], "is not a training run directory"),
+                          (["task=evaluate"], "policy: give a run directory"),
+                          (["task=evaluate", "scenario=bogus"], "scenario: no config 'bogus'"),
+                          (["task=evaluate", "+scenario.bogus=1", "policy=greedy"], "scenario.bogus")):
+        proc = cli(tmp_path, *args)
+        assert proc.returncode == 2, (args, proc.stderr[-2000:])
+        last = proc.stderr.strip().splitlines()[-1]
+        assert last.startswith("error: ") and message in last, (args, last)
+
+
+def test_a_policy_of_another_feeder_is_refused(trained):
+    with pytest.raises(ConfigError, match="trained on ieee13, not ieee123"):
+        evaluate_task(compose(["feeder=ieee123", f"policy={trained}"]))

@@ -53,6 +53,7 @@ class EnvConfig:
     penalty: float = number(le=0)
     end_on_violation: bool = MISSING
     observation: str = choice("paper", "local")
+    reward: str = choice("level", "gain")
 
 
 @dataclass

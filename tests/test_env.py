@@ -272,3 +272,12 @@ def test_reserved_group_name_is_a_spec_error():
     data["microgrids"][0]["name"] = "reward"
     with pytest.raises(SpecError, match="reserved"):
         RestorationEnv(parse_spec(data, source="renamed.yaml"))
+
+
+def test_gain_reward_sums_to_the_final_share():
+    env = RestorationEnv("ieee13", reward="gain", seed=0)
+    td = env.rollout(10, break_when_any_done=True)
+    final = td["next", "restored_weighted"][-1].item()
+    start = env.grid.evaluate(env.grid.post_outage_state).restored_weighted
+    rewards = td["next", "reward"][~td["next", "violation"].reshape(-1)]
+    assert rewards.sum().item() == pytest.approx((final - start) / env.grid.total_weighted, abs=1e-5)

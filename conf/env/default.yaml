@@ -8,5 +8,6 @@ single_agent: false      # true: one group "central" controls every breaker (sin
 noop: false              # append a "do nothing" action to every agent's action space
 penalty: -1.0            # M: reward of a joint action that breaks a constraint (the action is rolled back)
 end_on_violation: false  # true: such a joint action also terminates the episode
+reward: level            # level: the paper's restored share every step | gain: its increase (return = final share)
 observation: paper       # paper: each agent sees its breakers' status | local: also its DERs' available kW and
                          #   output fraction, its breakers' downstream demand, weight and out-of-service flags

@@ -16,9 +16,11 @@ At the root: the shared ``reward``, ``done``/``terminated``/``truncated``, and p
 step's joint action broke a constraint), ``violation_count`` (in this episode) and
 ``breaker_state`` (the full state; for logging and the repair step, not for the agents).
 
-The reward is the paper's normalized one: restored weighted load over the case's total weighted load
-(within [0, 1] with priorities and always-on core loads; with unit weights and no core loads, the
-paper's sum of restored P_ij over sum of P_ij).
+The reward (``reward: level``) is the paper's normalized one: restored weighted load over the case's
+total weighted load (within [0, 1] with priorities and always-on core loads; with unit weights and no
+core loads, the paper's sum of restored P_ij over sum of P_ij), every step. ``reward: gain`` gives the
+step's increase of that share instead, so an episode's undiscounted return is the share restored at
+its end: the evaluation's objective, not the time the load spent restored.
 A joint action that breaks a constraint is rolled back and rewarded with ``penalty`` (the paper's
 M) in both modes, so the grid never stays in a violating state; with ``end_on_violation`` the
 episode also terminates. Episodes start from the post-outage state and are truncated after
@@ -262,8 +264,9 @@ class RestorationEnv(EnvBase):
             self._violations += 1
             reward = self.penalty
         else:
+            level = self._result.restored_weighted if self.config.reward == "gain" else 0.0
             self._state, self._result = nxt, result
-            reward = result.restored_weighted / self._reward_total if self._reward_total > 0 else 0.0
+            reward = (result.restored_weighted - level) / self._reward_total if self._reward_total > 0 else 0.0
         self._t += 1
         terminated = violation and self.end_on_violation
         truncated = self._t >= self.horizon

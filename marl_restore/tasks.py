@@ -2,68 +2,21 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 from omegaconf import DictConfig
 
-from .config import Config, typed
+from .config import typed
 from .errors import ConfigError
 from .results import write_results
 
 
-def _fetch_feeders(cfg: Config) -> dict:
-    from .grid.feeders import FEEDER_DIRS, fetch, feeder_root
-
-    root = fetch(feeder_root(cfg.feeders.root))
-    print(f"feeders ready and verified in {root}")
-    return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}
-
-
-def _optimum(cfg: Config) -> dict:
-    from .optimum import optimum_task
-
-    return optimum_task(cfg)
-
-
-def _train(cfg: Config) -> dict:
-    from .loops.train import train_task
-
-    return train_task(cfg)
-
-
-def _benchmark(cfg: Config) -> dict:
-    from .loops.benchmark import benchmark_task
-
-    return benchmark_task(cfg)
-
-
-def _report(cfg: Config) -> dict:
-    from .tracking.report import report_task
-
-    return report_task(cfg)
-
-
-def _evaluate(cfg: Config) -> dict:
-    from .loops.evaluate import evaluate_task
-
-    return evaluate_task(cfg)
-
-
-def _check(cfg: Config) -> dict:
-    from .loops.check import check_task
-
-    return check_task(cfg)
-
-
-def _feeder_map(cfg: Config) -> dict:
-    from .viz.maps import feeder_map_task
-
-    return feeder_map_task(cfg)
-
-
-TASKS = {"fetch_feeders": _fetch_feeders, "optimum": _optimum, "train": _train, "report": _report,
-         "feeder_map": _feeder_map, "benchmark": _benchmark,
-         "check": _check, "evaluate": _evaluate}
+# task name -> "module:function" (imported when the task runs, so each task loads only its layers)
+TASKS = {"train": "loops.train:train_task", "evaluate": "loops.evaluate:evaluate_task",
+         "optimum": "optimum:optimum_task", "check": "loops.check:check_task",
+         "benchmark": "loops.benchmark:benchmark_task", "report": "tracking.report:report_task",
+         "feeder_map": "viz.maps:feeder_map_task", "fetch_feeders": "grid.feeders:fetch_task"}
 
 
 def run_task(composed: DictConfig) -> dict:
@@ -71,7 +24,8 @@ def run_task(composed: DictConfig) -> dict:
     cfg = typed(composed)
     if cfg.task not in TASKS:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
-    results = TASKS[cfg.task](cfg)
+    module, function = TASKS[cfg.task].split(":")
+    results = getattr(importlib.import_module(f"marl_restore.{module}"), function)(cfg)
     path = write_results(results)
     print(f"results: {path}", file=sys.stderr)
     return results

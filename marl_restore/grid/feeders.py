@@ -170,3 +170,10 @@ def ensure_feeder(feeder_dir: str, root: str | os.PathLike | None = None, *, ver
     if verify_files:
         verify(base, feeder_dir)
     return base / feeder_dir
+
+
+def fetch_task(cfg) -> dict:
+    """``task=fetch_feeders``: fetch (or verify) the feeder cache."""
+    root = fetch(feeder_root(cfg.feeders.root))
+    print(f"feeders ready and verified in {root}")
+    return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}

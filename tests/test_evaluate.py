@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from marl_restore.config import compose
 from marl_restore.env import RestorationEnv
 from marl_restore.errors import ConfigError
-from marl_restore.grid.scenario import ScenarioSampler
+from marl_restore.grid.scenario import ScenarioSampler, draw_scenario
 from marl_restore.loops.evaluate import evaluate_task
 from marl_restore.policies import GreedyLocal, execute
 
@@ -104,3 +104,20 @@ def test_bad_policy_and_scenario_keys_are_one_error_line(tmp_path):
 def test_a_policy_of_another_feeder_is_refused(trained):
     with pytest.raises(ConfigError, match="trained on ieee13, not ieee123"):
         evaluate_task(compose(["feeder=ieee123", f"policy={trained}"]))
+
+
+def test_a_policy_sees_each_scenario_it_is_run_on(tmp_path):
+    """The same env runs scenario after scenario: its observations must follow the grid's active one."""
+    env = RestorationEnv("ieee13", observation="local")
+    grid = env.grid
+    draws = [draw_scenario(grid, RANDOM, i) for i in range(3)]
+    results = []
+    for scenario in draws:
+        grid.set_scenario(scenario)
+        results.append(execute(env, GreedyLocal(env))["restored_weighted"])
+    fresh = []
+    for scenario in draws:
+        other = RestorationEnv("ieee13", observation="local")
+        other.grid.set_scenario(scenario)
+        fresh.append(execute(other, GreedyLocal(other))["restored_weighted"])
+    assert results == fresh

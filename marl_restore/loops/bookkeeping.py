@@ -45,7 +45,7 @@ class RunBook:
         self.results = {
             "task": "train", "experiment": cfg.experiment_name, "feeder": grid.spec.name,
             "coupling": grid.spec.coupling, "seed": cfg.seed, "agents": len(agents), "masked": env.masked,
-            "single_agent": env.single_agent, "method": optimum["method"], "available_kw": grid.available_kw,
+            "single_agent": env.single_agent, "method": optimum["method"], "available_kw": optimum["available_kw"],
             "optimum_weighted": optimum["optimum_weighted"], "optimum_kw": optimum["optimum_kw"],
             "optimum_rated_kw": optimum["optimum_rated_kw"],
             "optimum_pct_of_generation": optimum["optimum_pct_of_generation"],
@@ -131,7 +131,6 @@ class RunBook:
         shares, rejected = [], 0
         for scenario in self.validation:
             grid.set_scenario(scenario)
-            self.env.observer.refresh()
             result = execute(self.env, LearnedPolicy(self.agents), fresh=False)
             shares.append(result["restored_weighted"] / grid.total_weighted)
             rejected += result["rejected"]
@@ -162,7 +161,6 @@ class RunBook:
         for agent in self.agents:  # the executed policy: Q-network weights only
             agent.save_policy(self.out / "policy" / f"{agent.name}.pt")
         self.env.grid.set_scenario(Scenario())  # the final evaluation is the spec's case (held-out sets: task=evaluate)
-        self.env.observer.refresh()
         runs = [execute(self.env, LearnedPolicy(self.agents), fresh=True)
                 for _ in range(self.cfg.train.solution_repeats)]  # the same greedy sequence, timed again
         evaluation = runs[0]

@@ -43,6 +43,7 @@ def execute(env, choose: Choose, fresh: bool = True) -> dict:
     """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
     encoding and observations). ``fresh=False`` reads cached power flows: for learning curves."""
     grid = env.grid
+    env.observer.refresh()  # the observations of the grid's active scenario
     check = grid.evaluate_fresh if fresh else grid.evaluate
     state = grid.post_outage_state
     current = check(state)

@@ -25,6 +25,8 @@ train:
   updates_per_episode: 10   # gradient steps per agent after each collected episode
   repair: true         # the paper's joint-action repair during (masked) training
   exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
+  refusals: false      # true: each step also stores one masked-out action per agent, rolled back with the
+                       #   penalty, so the unmasked decentralized execution knows what the mask ruled out
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (most restored, no violation), not the last

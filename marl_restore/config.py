@@ -114,6 +114,7 @@ class TrainConfig:
     updates_per_episode: int = number(ge=0)
     repair: bool = MISSING  # the paper's joint-action repair while masked
     exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
+    refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
     eval_every: int = number(ge=1)
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING

@@ -229,3 +229,23 @@ def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
     assert opt["milp_optimum_weighted"] == opt["enumeration_optimum_weighted"] == pytest.approx(16368.0)
     assert results["speedup"]["optimum_seconds"] > 0
     assert "env steps/s, cold cache" in proc.stdout
+
+
+def test_refusals_teach_what_the_mask_ruled_out():
+    env = RestorationEnv("ieee13", seed=0)
+    agents = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
+    batch = env.rollout(10, break_when_any_done=False)
+    steps = batch.select(*agents[0].keys).reshape(-1)
+    refused = agents[0].refusals(steps, penalty=-1.0)
+    name = agents[0].name
+    mask = steps[name, "action_mask"]
+    assert refused is not None and 0 < refused.numel() <= steps.numel()
+    rows = (~mask).any(-1).nonzero().flatten()
+    original = mask[rows].gather(-1, refused[name, "action"].unsqueeze(-1)).squeeze(-1)
+    assert not original.any()  # every stored action is one the mask ruled out ...
+    assert refused[name, "action_mask"].gather(-1, refused[name, "action"].unsqueeze(-1)).all()  # ... now admitted
+    assert torch.equal(refused["next", name, "observation"], steps[rows][name, "observation"])  # rolled back
+    assert (refused["next", "reward"] == -1.0).all()
+    agents[0].extend(batch, refusal_penalty=-1.0)
+    assert len(agents[0].buffer) == steps.numel() + refused.numel()
+    assert math.isfinite(agents[0].update())

@@ -43,8 +43,31 @@ class DQNAgent:
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
         self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
 
-    def extend(self, batch: TensorDictBase) -> None:
-        self.buffer.extend(batch.select(*self.keys).reshape(-1))
+    def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None) -> None:
+        """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``
+        also :meth:`refusals` of it."""
+        steps = batch.select(*self.keys).reshape(-1)
+        self.buffer.extend(steps)
+        if refusal_penalty is not None:
+            refused = self.refusals(steps, refusal_penalty)
+            if refused is not None:
+                self.buffer.extend(refused)
+
+    def refusals(self, steps: TensorDictBase, penalty: float) -> TensorDictBase | None:
+        """What execution, which has no mask, needs the Q-network to know: per step whose mask ruled
+        an action out, that action (drawn uniformly, torch's global RNG) rolled back with ``penalty``,
+        the state unchanged. Its stored mask admits the action, so its chosen value is finite."""
+        mask = steps[self.mask_key]
+        rows = (~mask).any(-1).nonzero().flatten()
+        if not rows.numel():
+            return None
+        refused = steps[rows].clone()
+        actions = torch.multinomial((~mask[rows]).float(), 1).squeeze(-1)
+        refused[self.action_key] = actions
+        refused[self.mask_key][torch.arange(len(rows)), actions] = True
+        refused["next", self.name] = steps[rows][self.name].select("observation", "action_mask").clone()
+        refused["next", "reward"] = torch.full_like(refused["next", "reward"], penalty)
+        return refused
 
     def update(self) -> float:
         sample = self.buffer.sample()

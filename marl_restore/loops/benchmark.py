@@ -64,7 +64,7 @@ def training(env, cfg: Config, episodes: int, max_seconds: float):
     frames = done = updates = 0
     before, start = solves(env), time.perf_counter()
     for batch in collector:
-        losses = learn_from(batch, agents, cfg.train)
+        losses = learn_from(batch, agents, cfg.train, env.penalty)
         frames, done = frames + batch.numel(), done + 1
         updates += cfg.train.updates_per_episode if losses else 0
         if time.perf_counter() - start > max_seconds:

@@ -69,11 +69,12 @@ def make_learner(env, cfg: Config, episodes: int | None = None):
     return agents, selector, collector
 
 
-def learn_from(batch, agents, tcfg: TrainConfig) -> dict[str, float]:
-    """One collected episode into every agent's buffer, then ``updates_per_episode`` gradient steps
-    per agent once the buffers hold ``warmup_frames``; the last loss per agent (empty before)."""
+def learn_from(batch, agents, tcfg: TrainConfig, penalty: float) -> dict[str, float]:
+    """One collected episode into every agent's buffer (with its refused actions when
+    ``train.refusals``), then ``updates_per_episode`` gradient steps per agent once the buffers hold
+    ``warmup_frames``; the last loss per agent (empty before)."""
     for agent in agents:
-        agent.extend(batch)
+        agent.extend(batch, penalty if tcfg.refusals else None)
     losses = {}
     if len(agents[0].buffer) >= tcfg.warmup_frames:
         for _ in range(tcfg.updates_per_episode):
@@ -95,7 +96,7 @@ def train_task(cfg: Config) -> dict:
         book.start_clock()
         try:
             for episode, batch in enumerate(collector, start=1):
-                losses = learn_from(batch, agents, cfg.train)
+                losses = learn_from(batch, agents, cfg.train, env.penalty)
                 selector.step(episode)
                 tracker.log(book.record(episode, batch, losses), step=episode)
                 if episode % cfg.train.log_every == 0:

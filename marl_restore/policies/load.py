@@ -7,6 +7,7 @@ foreign file is refused and never runs code.
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import torch
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ..config import Config, merged
+from ..config import Config, compose, merged
 from ..errors import ConfigError
 
 
@@ -41,11 +42,12 @@ def fetch_run(source: str, tracking_uri: str) -> Path:
 
 
 def run_config(folder: Path) -> Config:
+    """The run's config; keys added to the schema since it ran take today's defaults."""
     try:
         data = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
     except (OSError, OmegaConfBaseException) as exc:
         raise ConfigError(f"policy: {folder / 'config.yaml'} is unreadable ({str(exc).splitlines()[0]})") from None
-    return merged(Config, f"{folder / 'config.yaml'}: ", data)
+    return merged(Config, f"{folder / 'config.yaml'}: ", dataclasses.asdict(compose()), data)
 
 
 def load_weights(agents, folder: Path) -> None:

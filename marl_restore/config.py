@@ -14,7 +14,7 @@ from importlib import resources
 from typing import Any, Optional, TypeVar
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from .errors import ConfigError
@@ -247,14 +247,25 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> Config:
     a bad override is a ConfigError naming the key."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
     from hydra.errors import HydraException
 
-    with initialize_config_module("marl_restore.conf", version_base="1.3"):
+    def run() -> DictConfig:
         try:
-            composed = hydra_compose("config", overrides=list(overrides))
+            return hydra_compose("config", overrides=list(overrides))
         except (HydraException, OmegaConfBaseException) as exc:
             raise ConfigError(one_line(exc)) from None
+
+    if GlobalHydra.instance().is_initialized():  # inside a Hydra app (a task reading another run's config)
+        saved = HydraConfig.instance().cfg
+        try:
+            return typed(run())
+        finally:
+            HydraConfig.instance().cfg = saved  # the app's run directory stays its own
+    with initialize_config_module("marl_restore.conf", version_base="1.3"):
+        try:
+            composed = run()
         finally:
             HydraConfig.instance().cfg = None  # a composed config is not a Hydra run: no run directory
     return typed(composed)

@@ -1,5 +1,6 @@
 """task=evaluate and the policies on held-out scenarios: real OpenDSS, real TorchRL, real sqlite MLflow."""
 
+import json
 import subprocess
 import sys
 
@@ -121,3 +122,10 @@ def test_a_policy_sees_each_scenario_it_is_run_on(tmp_path):
         other.grid.set_scenario(scenario)
         fresh.append(execute(other, GreedyLocal(other))["restored_weighted"])
     assert results == fresh
+
+
+def test_the_cli_evaluates_a_run_directory(trained, tmp_path):
+    proc = cli(tmp_path, "task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert out["policy_kind"] == "learned" and out["scenarios"] == 2 and (tmp_path / "run" / "scenarios.csv").is_file()

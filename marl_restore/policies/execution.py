@@ -1,12 +1,15 @@
 """Execution of a restoration, as an operator would run it, with a power-flow check before every action.
 
 Decentralized (:func:`execute`): from the post-outage state of the grid's active scenario, each agent
-picks an action from its own observation. The joint action is solved in OpenDSS before it is carried
-out (fresh, or cached for learning curves); an infeasible one is rejected and not executed, so no
-violating state is ever reached (``violations`` counts executed violating states: 0 by construction).
-Each agent whose action was rejected is told so, the only feedback it gets, and bans that action
-until the state changes; it then picks its next best. The sequence ends at the horizon or when the
-joint action changes nothing.
+picks an action from its own observation, never asking to close a breaker it sees out of service.
+The joint action is solved in OpenDSS before it is carried out (fresh, or cached for learning
+curves); an infeasible one is rejected and not executed, so no violating state is ever reached
+(``violations`` counts executed violating states: 0 by construction). Each agent whose action was
+rejected is told so, the only feedback it gets, and backs off at random (the decentralized form of
+the paper's repair, where a random agent drops its choice): with probability 1/2 it bans that
+action until the state changes and picks its next best, else it asks again. The coin is seeded, so
+an execution is reproducible. The sequence ends at the horizon (which also bounds the attempts) or
+when the joint action changes nothing.
 
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
 """
@@ -39,15 +42,21 @@ def _record(grid, state, current, sequence, rejected, seconds, decision_seconds)
 
 
 @torch.inference_mode()
-def execute(env, choose: Choose, fresh: bool = True) -> dict:
+def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
     """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
-    encoding and observations). ``fresh=False`` reads cached power flows: for learning curves."""
+    encoding and observations). ``fresh=False`` reads cached power flows: for learning curves;
+    ``seed``: the back-off coins'."""
     grid = env.grid
     env.observer.refresh()  # the observations of the grid's active scenario
     check = grid.evaluate_fresh if fresh else grid.evaluate
     state = grid.post_outage_state
     current = check(state)
-    banned = {g: set() for g in env.group_names}
+    coins = torch.Generator().manual_seed(seed)
+
+    def out_of_service(g: str) -> set[int]:  # each agent sees its own breakers' service flags
+        return {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
+
+    banned = {g: out_of_service(g) for g in env.group_names}
     sequence, rejected, decide = [], 0, 0.0
     start = time.perf_counter()
     for step in range(1, env.horizon + 1):
@@ -61,11 +70,11 @@ def execute(env, choose: Choose, fresh: bool = True) -> dict:
         result = check(nxt)  # the power-flow check before the joint action is carried out
         if result.feasible:
             state, current = nxt, result
-            banned = {g: set() for g in env.group_names}
+            banned = {g: out_of_service(g) for g in env.group_names}
         else:
             rejected += 1
             for g, a in actions.items():
-                if env.actions.changes(g, a, state):
+                if env.actions.changes(g, a, state) and torch.rand((), generator=coins) < 0.5:
                     banned[g].add(a)
         sequence.append({"step": step, "actions": {g: env.actions.label(g, a, grid.breaker_names)
                                                    for g, a in actions.items()},

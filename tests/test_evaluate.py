@@ -73,8 +73,8 @@ def test_masked_play_never_reaches_an_infeasible_state_in_random_scenarios(seed,
         env.set_seed(k)
         td = env.step(env.rand_action(td))
         nxt = td["next"]
-        assert not nxt["violation"].item()  # the joint oracle holds in every scenario ...
-        for group in env.group_names:  # ... single actions too: each is feasible under the active scenario
+        assert env.grid.is_feasible(nxt["breaker_state"])  # a jointly invalid action is rolled back ...
+        for group in env.group_names:  # ... and every single action the mask admits is feasible in this scenario
             mask = nxt[group, "action_mask"]
             for a in mask.nonzero().flatten().tolist():
                 state = env.joint_next_state({**{g: env.actions.stay(g, nxt["breaker_state"]) for g in env.group_names},

@@ -1,7 +1,6 @@
 # @package _global_
 # IEEE123, 5 agents, 26 breakers (one DQN per microgrid), no masking: violations get the penalty M and are rolled back.
-# Paper: 96.04 % of 2400 kW, converged by episode 1500. 500 episodes suffice here: ieee123_masked
-# reached gaps 0 / 0.0084 / 0.0021 (seeds 0-2), 0 violations, about 150 s of training each.
+# Paper: 96.04 % of 2400 kW (masked, multi- and single-agent), 91.88 % single unmasked, multi unmasked did not converge; 1500 episodes.
 defaults:
   - override /feeder: ieee123
 task: train

@@ -1,20 +1,17 @@
 # @package _global_
 # IEEE8500, single agent (one DQN over every breaker), no masking: violations get the penalty M and are rolled back.
-# Paper: 86.96 % of 2400 kW after 2000 episodes (single agent failed). Paper's budget and horizon;
-# ieee8500_masked reached gaps 0.0045 / 0.0038 / 0.0047 (seeds 0-2) to the MILP optimum, no
-# violations, 13-15 min of training each on 2 shared cores (see README).
+# Paper: 86.96 % of 2400 kW after 2000 episodes (single agent failed); the paper's budget.
 defaults:
   - override /feeder: ieee8500
 task: train
 experiment_name: ieee8500_single_unmasked
 env:
-  horizon: 15
+  horizon: 77   # one switch per step: as many steps as breakers, so any state is reachable
   masked: false
   single_agent: true
 train:
   episodes: 2000
   eps_decay: 0.003
-  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64: the same gaps
-                           # (0.0036 / 0.0049 / 0.0056) took 21-22 min that way
+  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64 (half the time, the same gaps)
 agent:
   batch_size: 128

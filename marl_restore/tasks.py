@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+import logging
 
 from omegaconf import DictConfig
 
@@ -10,12 +10,14 @@ from .config import Config, typed
 from .errors import ConfigError
 from .results import write_results
 
+log = logging.getLogger(__name__)
+
 
 def _fetch_feeders(cfg: Config) -> dict:
     from .grid.feeders import FEEDER_DIRS, fetch, feeder_root
 
     root = fetch(feeder_root(cfg.feeders.root))
-    print(f"feeders ready and verified in {root}")
+    log.info(f"feeders ready and verified in {root}")
     return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}
 
 
@@ -73,7 +75,7 @@ def run_task(composed: DictConfig) -> dict:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
     results = TASKS[cfg.task](cfg)
     path = write_results(results)
-    print(f"results: {path}", file=sys.stderr)
+    log.info(f"results: {path}")
     return results
 
 

@@ -14,6 +14,7 @@ fast / naive for rates, naive / fast for seconds. ``max_seconds`` caps each meas
 
 from __future__ import annotations
 
+import logging
 import dataclasses
 import os
 import statistics
@@ -28,6 +29,8 @@ from ..config import BenchmarkConfig, Config
 from ..optimum import solve_optimum
 from ..policies import LearnedPolicy, execute
 from .train import learn_from, make_learner, seed_everything
+
+log = logging.getLogger(__name__)
 
 def configurations(cfg: Config) -> list[tuple[str, Config, dict]]:
     """(name, config, extra RestorationGrid keywords) of the two set-ups."""
@@ -125,12 +128,13 @@ def print_table(results: dict) -> None:
     def line(label, f, n, s="", fmt=""):  # s: the speed-up (None: not measured), "" on detail rows
         cell = lambda v, spec=fmt: "n/a" if v is None else format(v, spec)  # noqa: E731
         speedup = s if s == "" else cell(s, ".2f") + "x" * (s is not None)
-        print(f"{label:<34}{cell(f):>14}{cell(n):>14}{speedup:>10}")
+        log.info(f"{label:<34}{cell(f):>14}{cell(n):>14}{speedup:>10}")
 
-    print(f"\nbenchmark {results['feeder']} ({results['experiment_name']}, seed {results['seed']}): "
-          f"{results['n_breakers']} breakers, {results['agents']} agents, {results['cpu_count']} CPUs, "
-          f"torch threads {results['torch_threads']}; mask_check fast={fast['mask_check']} naive={naive['mask_check']}")
-    print(f"{'':<34}{'fast':>14}{'naive':>14}{'speed-up':>10}")
+    log.info(f"\nbenchmark {results['feeder']} ({results['experiment_name']}, seed {results['seed']}): "
+             f"{results['n_breakers']} breakers, {results['agents']} agents, {results['cpu_count']} CPUs, "
+             f"torch threads {results['torch_threads']}; mask_check fast={fast['mask_check']} "
+             f"naive={naive['mask_check']}")
+    log.info(f"{'':<34}{'fast':>14}{'naive':>14}{'speed-up':>10}")
     for key, label in (("env_cold", "env steps/s, cold cache"), ("env_warm", "env steps/s, warm cache")):
         line(label, fast[key]["steps_per_s"], naive[key]["steps_per_s"], up[f"{key}_steps_per_s"], ".1f")
         line("  steps done / solves", f"{fast[key]['steps']}/{fast[key]['solves']}",
@@ -144,7 +148,7 @@ def print_table(results: dict) -> None:
     line("  steps / restored weighted", *(f"{r['solution_steps']}/{r['solution_restored_weighted']:.1f}"
                                          for r in (fast, naive)))
     line("optimum s: MILP / enumeration", opt["milp_seconds"], opt["enumeration_seconds"], up["optimum_seconds"], ".2f")
-    print(f"  MILP solve {opt['milp_solve_seconds']:.2f} s in {opt['milp_rounds']} round(s)")
+    log.info(f"  MILP solve {opt['milp_solve_seconds']:.2f} s in {opt['milp_rounds']} round(s)")
 
 
 def benchmark_task(cfg: Config) -> dict:
@@ -152,7 +156,7 @@ def benchmark_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)
     envs, rows = {}, {}
     for name, config, grid_kwargs in configurations(cfg):
-        print(f"benchmark: measuring {name} ...", flush=True)
+        log.info(f"benchmark: measuring {name} ...")
         envs[name], rows[name] = measure(config, grid_kwargs, bcfg)
     fast, naive = rows["fast"], rows["naive"]
     opt = optimum_figures(envs["fast"].grid, envs["naive"].grid, cfg)

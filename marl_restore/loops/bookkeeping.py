@@ -57,7 +57,7 @@ class RunBook:
         self.start_clock()
         self.validation = self._validation_scenarios()
         self.bar = tqdm(total=cfg.train.episodes, desc=cfg.experiment_name, unit="ep", file=sys.stderr,
-                        disable=not cfg.train.progress, mininterval=1.0)
+                        disable=not (cfg.train.progress and sys.stderr.isatty()), mininterval=1.0)
 
     def start_clock(self) -> None:
         """train_seconds counts from here (after the tracker's set-up)."""

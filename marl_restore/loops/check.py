@@ -10,12 +10,15 @@ state: ``feasible``, the named ``violations`` (limit, element / DER / phase, val
 
 from __future__ import annotations
 
+import logging
 import json
 from pathlib import Path
 
 from ..config import Config
 from ..errors import ConfigError
 from ..grid import RestorationGrid
+
+log = logging.getLogger(__name__)
 
 
 def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
@@ -65,8 +68,8 @@ def check_task(cfg: Config) -> dict:
                      "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
                      "restored_kw": result.restored_kw, "losses_kw": result.losses_kw})
         kinds = sorted({v["limit"] for v in violations})
-        print(f"state {k}: {'feasible' if result.feasible else 'INFEASIBLE (' + ', '.join(kinds) + ')'}, "
-              f"restored {result.restored_weighted:.1f} weighted, {result.restored_rated_kw:.1f} kW rated")
+        log.info(f"state {k}: {'feasible' if result.feasible else 'INFEASIBLE (' + ', '.join(kinds) + ')'}, "
+                 f"restored {result.restored_weighted:.1f} weighted, {result.restored_rated_kw:.1f} kW rated")
     return {"task": "check", "feeder": grid.spec.name, "coupling": grid.spec.coupling,
             "der_rating": grid.spec.limits.der_rating, "plan": str(cfg.plan), "breakers": grid.breaker_names,
             "states": rows, "feasible": sum(r["feasible"] for r in rows), "status": "complete"}

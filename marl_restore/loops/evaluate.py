@@ -15,6 +15,7 @@ scenarios.csv and gap_distribution.png sit beside it.
 
 from __future__ import annotations
 
+import logging
 import csv
 import dataclasses
 import statistics
@@ -33,6 +34,8 @@ from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
 from ..tracking import tracking_uri
+
+log = logging.getLogger(__name__)
 
 BASELINES = ("greedy", "greedy_local", "milp")
 
@@ -116,10 +119,10 @@ def evaluate_task(cfg: Config) -> dict:
     write_csv(rows, out / "scenarios.csv")
     summary = aggregate(rows)
     gap_figure(rows, name, out / "gap_distribution.png")
-    print(f"{name} on {len(rows)} {cfg.scenarios.split} scenario(s) of {grid.spec.name}: mean gap "
-          f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
-          f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
-          f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
+    log.info(f"{name} on {len(rows)} {cfg.scenarios.split} scenario(s) of {grid.spec.name}: mean gap "
+             f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
+             f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
+             f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
             "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
             "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}

@@ -8,6 +8,7 @@ OpenDSS checks, results.json and MLflow artifacts (the bookkeeping: :mod:`.bookk
 
 from __future__ import annotations
 
+import logging
 import random
 import signal
 
@@ -23,6 +24,8 @@ from ..optimum import optimum_from_config
 from ..results import run_dir
 from ..tracking import Tracker
 from .bookkeeping import RunBook
+
+log = logging.getLogger(__name__)
 
 
 def seed_everything(seed: int) -> None:
@@ -109,5 +112,5 @@ def train_task(cfg: Config) -> dict:
             book.fail(exc, tracker)
             raise
         book.save(tracker)
-    print(book.summary())
+    log.info(book.summary())
     return results

@@ -5,11 +5,14 @@
 
 from __future__ import annotations
 
+import logging
 import statistics
 
 from mlflow.tracking import MlflowClient
 from ..config import Config
 from .store import tracking_uri
+
+log = logging.getLogger(__name__)
 
 COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes_to_converge", "violations_train",
            "violations_eval", "train_seconds", "solution_seconds")
@@ -60,6 +63,6 @@ def format_table(rows: list[dict]) -> str:
 def report_task(cfg: Config) -> dict:
     client = MlflowClient(tracking_uri=tracking_uri(cfg))
     rows = [row for feeder in cfg.report.feeders for row in summarize(client, feeder)]
-    print("medians over seeds (finished runs only):")
-    print(format_table(rows))
+    log.info("medians over seeds (finished runs only):")
+    log.info(format_table(rows))
     return {"task": "report", "tracking_uri": tracking_uri(cfg), "rows": rows, "status": "complete"}

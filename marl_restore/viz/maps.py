@@ -3,6 +3,7 @@ the energized part of a breaker state drawn bold. PNG via matplotlib's Agg backe
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +15,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from ..grid import RestorationGrid  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 OUTSIDE = "#b0b0b0"  # buses in no microgrid
 
@@ -159,6 +162,6 @@ def feeder_map_task(cfg) -> dict:
     elif which == "post_outage":
         state = grid.post_outage_state
     path = draw_feeder_map(grid, state, run_dir() / "feeder_map.png")
-    print(f"{grid.spec.name} ({grid.spec.coupling}) map, state {which}: {path}")
+    log.info(f"{grid.spec.name} ({grid.spec.coupling}) map, state {which}: {path}")
     return {"task": "feeder_map", "feeder": grid.spec.name, "coupling": grid.spec.coupling, "state": which,
             "png": str(path), "png_bytes": path.stat().st_size, **extra, "status": "complete"}

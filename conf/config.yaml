@@ -51,6 +51,10 @@ scenarios:           # the held-out set task=evaluate runs on (disjoint from tra
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory
+  timeout: 5           # seconds a store request may take; a store that does not answer at start-up is an error
+  retry_seconds: 60    # a store failing mid-run: training goes on, deliveries are retried (back-off up to this),
+                       #   the end retries this long, then writes everything to <run dir>/fallback/mlflow.db
+  log_checkpoints: false   # upload checkpoints/ and the replay buffers (MBs per run) to the store too
 
 report:
   feeders: [ieee13]    # MLflow experiments (one per feeder) summarised by task=report

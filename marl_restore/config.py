@@ -148,6 +148,9 @@ class OptimumConfig:
 @dataclass
 class TrackingConfig:
     uri: Optional[str] = MISSING
+    timeout: float = number(gt=0)  # seconds a request to the store may take (the start-up check too)
+    retry_seconds: float = number(ge=0)  # longest back-off between deliveries; the end of a run retries this long
+    log_checkpoints: bool = MISSING  # upload checkpoints and replay buffers as artifacts
 
 
 @dataclass

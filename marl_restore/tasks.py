@@ -28,6 +28,9 @@ def _optimum(cfg: Config) -> dict:
 
 
 def _train(cfg: Config) -> dict:
+    from .tracking import check_store
+
+    check_store(cfg)  # before any work, and before torch loads
     from .loops.train import train_task
 
     return train_task(cfg)

@@ -54,7 +54,7 @@ def test_optuna_sweeper_minimises_the_returned_objective(tmp_path):
     assert [r.info.status for r in runs] == ["FINISHED", "FINISHED"]
     assert len({r.data.params["agent.lr"] for r in runs}) == 2  # two sampled learning rates
     best = yaml.safe_load((tmp_path / "sweep" / "optimization_results.yaml").read_text())
-    by_lr = {float(r.data.params["agent.lr"]): r.data.metrics["optimality_gap"] for r in runs}
+    by_lr = {float(r.data.params["agent.lr"]): r.data.metrics["final/optimality_gap"] for r in runs}
     assert best["best_value"] == pytest.approx(min(by_lr.values()))
     assert by_lr[best["best_params"]["agent.lr"]] == pytest.approx(best["best_value"])
 

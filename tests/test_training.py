@@ -94,7 +94,21 @@ def short_run(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("train")
     proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=30", "seed=3")
     assert proc.returncode == 0, proc.stderr[-3000:]
+    (tmp_path / "stdout").write_text(proc.stdout)
+    (tmp_path / "stderr").write_text(proc.stderr)
     return tmp_path
+
+
+def test_console_is_plain_and_the_job_log_holds_the_run(short_run):
+    """Not a terminal: no colour codes, no progress bar, no MLflow table-creation notes; the summary names
+    the run directory and the MLflow run id, and Hydra's job log has it too."""
+    results = json.loads((short_run / "run" / "results.json").read_text())
+    out, err = (short_run / "stdout").read_text(), (short_run / "stderr").read_text()
+    assert "\x1b[" not in out + err and "\r" not in out + err
+    assert "torchrl" not in out + err and "Creating initial MLflow database tables" not in out + err
+    (summary,) = [line for line in out.splitlines() if line.startswith("ieee13_masked: restored")]
+    assert f"run {short_run / 'run'}, MLflow run {results['mlflow_run_id']} in sqlite:///" in summary
+    assert summary in (short_run / "run" / "__main__.log").read_text()
 
 
 def test_training_run_is_tracked_in_mlflow(short_run):
@@ -115,18 +129,51 @@ def test_training_run_is_tracked_in_mlflow(short_run):
     assert client.get_experiment(run.info.experiment_id).name == "ieee13"
     assert run.data.params["agent.lr"] == "0.001" and run.data.params["env.masked"] == "True"
     assert run.data.params["train.episodes"] == "30"
-    assert {"feeder": "ieee13", "agents": "2", "masked": "True", "single_agent": "False", "seed": "3"}.items() \
-        <= run.data.tags.items()
-    history = client.get_metric_history(run.info.run_id, "return")
-    assert [m.step for m in history] == list(range(1, 31))
-    for metric in ("restored_kw", "restored_pct", "violations", "epsilon", "loss_mg1", "loss_mg2", "frames_per_s",
-                   "optimality_gap", "solution_seconds"):
+    assert not {k for k in run.data.params if k.split(".")[0] in ("benchmark", "map", "report", "scenarios", "plan",
+                                                                   "policy")}  # other tasks' config
+    assert set(k for k in run.data.params if k.startswith("scenario.")) == {"scenario.kind"}  # fixed: no distribution
+    assert {"feeder": "ieee13", "agents": "2", "masked": "True", "single_agent": "False", "seed": "3",
+            "experiment": "ieee13_masked", "coupling": "networked", "observation": "paper", "scenario": "fixed",
+            "der_rating": "per_phase", "weights": "spec", "status": "complete", "mlflow.source.name": "marl_restore",
+            "mlflow.source.type": "LOCAL"}.items() <= run.data.tags.items()
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    assert run.data.tags.get("mlflow.source.git.commit", "") == commit and run.data.tags["pid"].isdigit()
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "train/return")] == list(range(1, 31))
+    namespaces = {k.split("/")[0] for k in run.data.metrics}
+    assert namespaces == {"train", "check", "final", "time"}
+    for metric in ("train/restored_kw", "train/violations", "train/epsilon", "train/loss/mg1", "train/loss/mg2",
+                   "train/frames_per_s", "check/greedy_weighted", "check/greedy_gap", "final/optimality_gap",
+                   "final/solution_seconds", "time/update_s", "time/collect_s", "time/power_flows"):
         assert metric in run.data.metrics, metric
+    assert not {"agents", "masked", "seed", "available_kw", "final/agents", "final/seed"} & set(run.data.metrics)
+    times = [m.value for m in client.get_metric_history(run.info.run_id, "time/update_s")]
+    assert times == sorted(times) and times[-1] > 0  # cumulative seconds
+    assert sum(run.data.metrics[f"time/{k}_s"] for k in ("collect", "update", "check", "logging", "checkpoint")) \
+        <= results["train_seconds"]
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
-    assert {"config.yaml", "results.json", "training_curve.png", "sequence.csv", "sequence.png",
-            "checkpoints", "policy"} <= artifacts
-    assert {"checkpoints/mg1.pt", "checkpoints/mg2.pt", "checkpoints/trainer.pt"} <= \
-        {a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")}
+    assert {"config.yaml", "results.json", "training_curve.png", "sequence.csv", "sequence.png", "policy"} == artifacts
+    assert {"policy/mg1.pt", "policy/mg2.pt"} == {a.path for a in client.list_artifacts(run.info.run_id, "policy")}
+    (model,) = client.search_logged_models([run.info.experiment_id])
+    assert (model.name, model.source_run_id, str(model.status)) == ("dqn_policy", run.info.run_id, "READY")
+    assert [o.model_id for o in run.outputs.model_outputs] == [model.model_id]  # the run table's Models column
+    assert {"config.yaml", "policy"} == {a.path for a in client.list_logged_model_artifacts(model.model_id)}
+
+
+def test_runs_table_shows_the_evaluated_restored_load(short_run):
+    """The runs table shows each metric's value at its highest step: the restored load it shows is the
+    decentralized evaluation's, not the last exploring episode's."""
+    results = json.loads((short_run / "run" / "results.json").read_text())
+    client = MlflowClient(tracking_uri=f"sqlite:///{short_run}/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("ieee13").experiment_id])  # the table's query
+    restored = {k: v for k, v in run.data.metrics.items() if k.endswith(("restored_kw", "restored_weighted"))}
+    assert restored["final/restored_kw"] == pytest.approx(results["restored_kw"])
+    assert restored["final/restored_weighted"] == pytest.approx(results["restored_weighted"])
+    assert set(restored) == {"final/restored_kw", "final/restored_weighted", "train/restored_kw",
+                             "train/restored_weighted"}  # per-episode values only under train/
+    last = results["episodes"]
+    assert [(m.step, m.value) for m in client.get_metric_history(run.info.run_id, "final/restored_kw")] == [
+        (last, pytest.approx(results["restored_kw"]))]
 
 
 def test_checkpoint_restores_the_training_state(short_run):
@@ -187,7 +234,7 @@ def test_bad_training_config_is_one_line(tmp_path):
 def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
     code = ("import sys; from marl_restore.config import compose; from marl_restore.tracking import Tracker\n"
             f"cfg = compose(['tracking.uri=sqlite:///{tmp_path}/mlflow.db'])\n"
-            "with Tracker(cfg, 'ieee13', 'job' + sys.argv[1], {}) as t:\n    t.log({'x': 1.0}, 1)\n")
+            "with Tracker(cfg, 'ieee13', 'job' + sys.argv[1], {}, directory='.') as t:\n    t.log({'x': 1.0}, 1)\n")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(i)], stderr=subprocess.PIPE, text=True)
              for i in range(3)]
     errors = [p.communicate(timeout=120)[1] for p in procs]

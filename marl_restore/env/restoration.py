@@ -217,6 +217,10 @@ class RestorationEnv(EnvBase):
     def breaker_state(self) -> tuple[int, ...]:
         return self._state
 
+    def mask_cache_info(self):
+        """Hits and misses of the feeder masks (a miss: one check per breaker flip)."""
+        return self._feeder_mask.cache_info()
+
     def cache_clear(self) -> None:
         """Forget every power flow and mask (the benchmark's cold start)."""
         self.grid.cache_clear()

@@ -36,6 +36,12 @@ def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
     return directory
 
 
+FINAL = ("restored_weighted", "restored_kw", "restored_rated_kw", "restored_pct_of_generation", "optimality_gap",
+         "violations_train", "violations_eval", "rejected_eval", "episodes", "episodes_to_converge", "selected_episode",
+         "final_policy_value", "frames", "train_seconds", "solution_seconds", "optimum_weighted", "optimum_kw",
+         "optimum_rated_kw", "optimum_pct_of_generation")  # results.json keys logged as final/<key>
+
+
 class RunBook:
     """Everything a training run records beside learning; ``results`` is its results.json."""
 
@@ -54,6 +60,8 @@ class RunBook:
         self.history: list[dict] = []
         self.violations_train = self.frames = 0
         self.converged_at, self.best = None, None
+        self.seconds = dict.fromkeys(("collect", "update", "check", "logging", "checkpoint"), 0.0)
+        self.counts = self._counts()
         self.start_clock()
         self.validation = self._validation_scenarios()
         self.bar = tqdm(total=cfg.train.episodes, desc=cfg.experiment_name, unit="ep", file=sys.stderr,
@@ -61,13 +69,29 @@ class RunBook:
 
     def start_clock(self) -> None:
         """train_seconds counts from here (after the tracker's set-up)."""
-        self.start = self.tick = time.perf_counter()
+        self.start = self.tick = self.lap_start = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        """The seconds since the last lap count as ``time/<name>_s``."""
+        now = time.perf_counter()
+        self.seconds[name] += now - self.lap_start
+        self.lap_start = now
+
+    def _counts(self) -> dict[str, int]:
+        return {"power_flows": self.env.grid.solve_cache_info().misses, "masks": self.env.mask_cache_info().misses}
+
+    def timing(self) -> dict[str, float]:
+        """Cumulative ``time/*``: seconds per part of the loop, OpenDSS solves and masks computed."""
+        return {f"time/{k}_s": v for k, v in self.seconds.items()} | {
+            f"time/{k}": v - self.counts[k] for k, v in self._counts().items()}
 
     @property
     def tags(self) -> dict:
-        r = self.results
-        return {k: r[k] for k in ("feeder", "coupling", "agents", "masked", "single_agent", "seed")} | {
-            "experiment": r["experiment"]}
+        r, cfg = self.results, self.cfg
+        return {k: r[k] for k in ("feeder", "coupling", "agents", "masked", "single_agent", "seed", "experiment",
+                                  "available_kw", "status")} | {
+            "observation": cfg.env.observation, "scenario": cfg.scenario.kind,
+            "der_rating": self.env.grid.spec.limits.der_rating, "weights": cfg.feeder.weights}
 
     def gap(self, weighted: float) -> float:
         best = self.optimum["optimum_weighted"]
@@ -85,15 +109,20 @@ class RunBook:
                "repair_rounds": float(batch["repair_rounds"].float().mean()),
                "frames_per_s": batch.numel() / (time.perf_counter() - self.tick)}
         self.tick = time.perf_counter()
-        row["restored_pct"] = 100.0 * row["restored_weighted"] / self.env.grid.available_kw
+        metrics = {f"train/{k}": v for k, v in row.items() if k != "episode"} | {
+            f"train/loss/{k}": v for k, v in losses.items()}
         if episode % self.cfg.train.eval_every == 0 or episode == self.cfg.train.episodes:
-            row.update(self.greedy_check(episode))
+            self.lap("logging")
+            check = self.greedy_check(episode)
+            self.lap("check")
+            row.update(check)
+            metrics.update({f"check/{k}": v for k, v in check.items()})
         self.history.append(row)
         self.results["episodes"] = episode
         self.bar.update(1)
-        self.bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_pct']:.1f}%",
+        self.bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_kw']:.0f} kW",
                              eps=f"{self.selector.eps:.3f}")
-        return {**{k: v for k, v in row.items() if k != "episode"}, **{f"loss_{k}": v for k, v in losses.items()}}
+        return metrics | self.timing()
 
     def _validation_scenarios(self) -> list[Scenario] | None:
         """With a scenario distribution, the val split's first scenarios (seeded like training)."""
@@ -189,7 +218,10 @@ class RunBook:
         tracker.artifact(self.out / "results.json")
 
     def save(self, tracker) -> None:
-        """results.json, the config, figures and the policy in the run directory and the MLflow run."""
+        """results.json, the config, figures and the policy in the run directory and the MLflow run: the
+        files at the artifact root, the executed policy as ``policy/<group>.pt`` beside ``config.yaml``
+        (what ``policy=runs:/RUN_ID`` reads) and as the run's logged model ``dqn_policy``; ``checkpoints/``
+        only with ``tracking.log_checkpoints``; the decentralized result as ``final/*`` metrics."""
         out, grid, results = self.out, self.env.grid, self.results
         title = f"{self.cfg.experiment_name} (seed {self.cfg.seed})"
         OmegaConf.save(OmegaConf.structured(self.cfg), out / "config.yaml")
@@ -201,9 +233,11 @@ class RunBook:
                                    out / "sequence.png", title)]
         for path in artifacts:
             tracker.artifact(path)
-        tracker.artifact(out / "checkpoints", "checkpoints")
         tracker.artifact(out / "policy", "policy")
-        tracker.log_final(results)
+        if self.cfg.tracking.log_checkpoints:
+            tracker.artifact(out / "checkpoints", "checkpoints")
+        tracker.log_model([(out / "config.yaml", None), (out / "policy", "policy")])
+        tracker.log({f"final/{k}": results[k] for k in FINAL}, step=results["episodes"])
         tracker.set_tags({"status": "complete"})
 
     def summary(self) -> str:
@@ -212,5 +246,5 @@ class RunBook:
                 f"rated ({r['restored_pct_of_generation']:.2f}% of {r['available_kw']:.0f} kW), optimum "
                 f"{o['optimum_weighted']:.1f} weighted | {o['optimum_rated_kw']:.1f} kW rated ({o['method']}), gap "
                 f"{r['optimality_gap']:.4f}, violations train/eval {r['violations_train']}/{r['violations_eval']} "
-                f"({r['rejected_eval']} rejected), "
-                f"{r['train_seconds']:.1f} s")
+                f"({r['rejected_eval']} rejected), {r['train_seconds']:.1f} s; run {self.out}, MLflow run "
+                f"{r['mlflow_run_id']} in {r['tracking_uri']}")

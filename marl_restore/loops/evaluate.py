@@ -3,13 +3,13 @@
     python -m marl_restore task=evaluate feeder=ieee123 scenario=random policy=P \
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
-``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``greedy`` (centralized
-look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the per-scenario optimum as a switching
-plan). Scenarios come from the command's ``scenario`` distribution (``fixed``: the spec's one case)
-and ``scenarios`` set; every policy is executed with a power-flow check before each action
-(:mod:`marl_restore.policies.execution`). Per scenario: restored weighted load, the optimum (cached,
-with its status and bound), the gap to it (and to the bound), steps, seconds, violations (executed
-violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
+``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
+logged model), ``greedy`` (centralized look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the
+per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
+distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
+power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
+weighted load, the optimum (cached, with its status and bound), the gap to it (and to the bound),
+steps, seconds, violations (executed violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
 scenarios.csv and gap_distribution.png sit beside it.
 """
 
@@ -33,7 +33,7 @@ from ..optimum import optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
-from ..tracking import tracking_uri
+from ..tracking import check_store, store_calls, tracking_uri
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +53,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         return source, lambda: execute(env, GreedyLocal(env)), None
     if not source:
-        raise ConfigError(f"policy: give a run directory, runs:/RUN_ID or one of {list(BASELINES)}")
-    folder = fetch_run(source, tracking_uri(cfg))
+        raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")
+    with store_calls(cfg.tracking.timeout):
+        if source.startswith(("runs:/", "models:/")):
+            check_store(cfg)
+        folder = fetch_run(source, tracking_uri(cfg))
     trained = run_config(folder)
     if trained.feeder.spec != cfg.feeder.spec:
         raise ConfigError(f"policy: {source} was trained on {trained.feeder.spec}, not {cfg.feeder.spec}")

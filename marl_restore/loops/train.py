@@ -93,18 +93,23 @@ def train_task(cfg: Config) -> dict:
     optimum = optimum_from_config(env.grid, cfg)
     agents, selector, collector = make_learner(env, cfg)
     book = RunBook(cfg, env, agents, selector, optimum, run_dir())
-    with Tracker(cfg, experiment=env.grid.spec.name, run_name=cfg.experiment_name, tags=book.tags) as tracker:
-        book.results["mlflow_run_id"] = tracker.run_id
+    with Tracker(cfg, experiment=env.grid.spec.name, run_name=cfg.experiment_name, tags=book.tags,
+                 directory=book.out) as tracker:
+        book.results.update(mlflow_run_id=tracker.run_id, tracking_uri=tracker.uri)
         book.start_clock()
         try:
             for episode, batch in enumerate(collector, start=1):
+                book.lap("collect")
                 losses = learn_from(batch, agents, cfg.train)
+                book.lap("update")
                 selector.step(episode)
                 tracker.log(book.record(episode, batch, losses), step=episode)
                 if episode % cfg.train.log_every == 0:
                     tracker.flush()
+                book.lap("logging")
                 if cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0:
                     book.checkpoint(episode)
+                book.lap("checkpoint")
                 stop.check()
             collector.shutdown()
             results = book.finish()
@@ -112,5 +117,7 @@ def train_task(cfg: Config) -> dict:
             book.fail(exc, tracker)
             raise
         book.save(tracker)
+    if tracker.fallback:
+        results["tracking_fallback"] = tracker.fallback
     log.info(book.summary())
     return results

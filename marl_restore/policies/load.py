@@ -1,8 +1,9 @@
-"""Learned policies read back from a training run: its directory, or an MLflow run (``runs:/RUN_ID``).
+"""Learned policies read back from a training run: its directory, an MLflow run (``runs:/RUN_ID``) or
+the run's logged model (``models:/MODEL_ID``, named ``dqn_policy``).
 
 A run holds ``config.yaml`` (the resolved config it trained with) and ``policy/<group>.pt`` (each
-agent's Q-network weights). Weights load with ``torch.load(weights_only=True)``, so a tampered or
-foreign file is refused and never runs code.
+agent's Q-network weights); so do the run's artifacts in MLflow and its logged model. Weights load
+with ``torch.load(weights_only=True)``, so a tampered or foreign file is refused and never runs code.
 """
 
 from __future__ import annotations
@@ -20,24 +21,29 @@ from ..errors import ConfigError
 
 def fetch_run(source: str, tracking_uri: str) -> Path:
     """A local folder holding the run's config.yaml and policy/: the directory itself, or the MLflow run's
-    artifacts downloaded into a temporary folder."""
-    if not source.startswith("runs:/"):
+    (or logged model's) artifacts downloaded into a temporary folder."""
+    if not source.startswith(("runs:/", "models:/")):
         folder = Path(source)
         if not (folder / "config.yaml").is_file() or not (folder / "policy").is_dir():
             raise ConfigError(f"policy: {folder} is not a training run directory (no config.yaml and policy/)")
         return folder
+    from mlflow.artifacts import download_artifacts
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
-    run_id = source.removeprefix("runs:/").strip("/")
-    client = MlflowClient(tracking_uri=tracking_uri)
     target = Path(tempfile.mkdtemp(prefix="marl_restore_policy_"))
     try:
-        client.download_artifacts(run_id, "config.yaml", str(target))
-        client.download_artifacts(run_id, "policy", str(target))
+        if source.startswith("runs:/"):
+            for part in ("config.yaml", "policy"):
+                download_artifacts(artifact_uri=f"{source.rstrip('/')}/{part}", dst_path=str(target),
+                                   tracking_uri=tracking_uri)
+            return target
+        # MLflow 3.18 resolves models:/ on the default store only: ask this store where the model lies
+        model = MlflowClient(tracking_uri).get_logged_model(source.removeprefix("models:/").strip("/"))
+        return Path(download_artifacts(artifact_uri=model.artifact_location, dst_path=str(target),
+                                       tracking_uri=tracking_uri))
     except MlflowException as exc:
-        raise ConfigError(f"policy: cannot read run '{run_id}' from {tracking_uri} ({str(exc).splitlines()[0]})") from None
-    return target
+        raise ConfigError(f"policy: cannot read '{source}' from {tracking_uri} ({str(exc).splitlines()[0]})") from None
 
 
 def run_config(folder: Path) -> Config:

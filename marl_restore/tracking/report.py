@@ -1,6 +1,11 @@
 """Summary table rebuilt from the MLflow store: medians over seeds per experiment (Table I style).
 
     python -m marl_restore task=report report.feeders=[ieee13]
+
+Only FINISHED runs count (their ``final/*`` metrics). A RUNNING run is listed apart: still running
+when the process its ``host``/``pid``/``pid_started`` tags name is alive on this host, skipped as
+stale when it is gone (a SIGKILLed run stays RUNNING: MLflow cannot end it), and "elsewhere" when it
+ran on another host, where this process cannot tell.
 """
 
 from __future__ import annotations
@@ -9,8 +14,9 @@ import logging
 import statistics
 
 from mlflow.tracking import MlflowClient
+
 from ..config import Config
-from .store import tracking_uri
+from .store import check_store, process_alive, tracking_uri
 
 log = logging.getLogger(__name__)
 
@@ -31,14 +37,26 @@ def summarize(client: MlflowClient, feeder: str) -> list[dict]:
         row = {"feeder": feeder, "experiment": name, "runs": len(group),
                "seeds": sorted({r.data.tags.get("seed") for r in group})}
         for col in COLUMNS:
-            values = [r.data.metrics[col] for r in group if col in r.data.metrics]
+            values = [r.data.metrics[f"final/{col}"] for r in group if f"final/{col}" in r.data.metrics]
             row[col] = statistics.median(values) if values else None
             row[f"{col}_min"] = min(values) if values else None
             row[f"{col}_max"] = max(values) if values else None
         # A run that never reached the target gap has no episodes_to_converge.
-        row["converged_runs"] = sum("episodes_to_converge" in r.data.metrics for r in group)
+        row["converged_runs"] = sum("final/episodes_to_converge" in r.data.metrics for r in group)
         rows.append(row)
     return rows
+
+
+def unfinished(client: MlflowClient, feeder: str) -> dict[str, list[str]]:
+    """The feeder's RUNNING runs by whether their process lives: ``running``, ``stale`` (gone) or
+    ``elsewhere`` (another host: cannot tell)."""
+    experiment = client.get_experiment_by_name(feeder)
+    out = {"running": [], "stale": [], "elsewhere": []}
+    if experiment is not None:
+        for run in client.search_runs([experiment.experiment_id], "attributes.status = 'RUNNING'", max_results=5000):
+            alive = process_alive(run.data.tags)
+            out["elsewhere" if alive is None else "running" if alive else "stale"].append(run.info.run_id)
+    return out
 
 
 def format_table(rows: list[dict]) -> str:
@@ -61,8 +79,17 @@ def format_table(rows: list[dict]) -> str:
 
 
 def report_task(cfg: Config) -> dict:
-    client = MlflowClient(tracking_uri=tracking_uri(cfg))
+    uri = tracking_uri(cfg)
+    check_store(cfg)
+    client = MlflowClient(tracking_uri=uri)
     rows = [row for feeder in cfg.report.feeders for row in summarize(client, feeder)]
     log.info("medians over seeds (finished runs only):")
     log.info(format_table(rows))
-    return {"task": "report", "tracking_uri": tracking_uri(cfg), "rows": rows, "status": "complete"}
+    runs = {k: [r for feeder in cfg.report.feeders for r in unfinished(client, feeder)[k]]
+            for k in ("running", "stale", "elsewhere")}
+    for key, text in (("running", "still running (process alive), not counted"),
+                      ("stale", "skipped: RUNNING but their process is gone (killed)"),
+                      ("elsewhere", "RUNNING on another host (cannot tell if alive), not counted")):
+        if runs[key]:
+            log.info(f"{len(runs[key])} run(s) {text}: {', '.join(runs[key])}")
+    return {"task": "report", "tracking_uri": uri, "rows": rows, **runs, "status": "complete"}

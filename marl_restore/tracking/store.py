@@ -1,8 +1,18 @@
 """MLflow tracking: one experiment per feeder, one run per training job, metrics logged in batches.
 
 Store: ``tracking.uri`` in config, else ``$MLFLOW_TRACKING_URI``, else sqlite ``mlflow.db`` in the
-working directory (artifacts beside it in ``mlruns/``). One sqlite call costs tens of ms, so
-per-episode metrics are buffered and sent with ``MlflowClient.log_batch``.
+working directory (artifacts beside it in ``mlruns/``). :func:`check_store` tries it before any work,
+each request waiting at most ``tracking.timeout`` seconds. One sqlite call costs tens of ms, so
+per-episode metrics are buffered and sent with ``MlflowClient.log_batch`` at each flush.
+
+A store that fails mid-run never stops the training: whatever it did not take stays buffered and is
+retried at later flushes (back-off doubling from 1 s up to ``tracking.retry_seconds``); at the end
+of the run delivery is retried for up to ``tracking.retry_seconds`` (not at all after a stop request),
+then everything the run logged goes to a local fallback store, ``<run dir>/fallback/mlflow.db``, and
+:attr:`Tracker.fallback` says so.
+
+A run is tagged with its host, pid and the pid's start time, so that a RUNNING run whose process is
+gone (SIGKILL: MLflow cannot end it) can be told from a live one (:func:`process_alive`).
 """
 
 from __future__ import annotations
@@ -10,17 +20,30 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import getpass
+import logging
 import math
 import os
+import socket
+import sqlite3
+import subprocess
 import time
 from pathlib import Path
 
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import LoggedModelOutput, Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from ..config import Config
+from ..errors import ConfigError
+from ..logs import quiet_mlflow
+
+log = logging.getLogger(__name__)
+quiet_mlflow()
 
 MAX_BATCH = 1000  # MLflow's limit of metrics per log_batch call
+UNUSED_IN_TRAINING = ("plan", "policy", "scenarios", "report", "benchmark", "map")  # other tasks' keys
+# The logged model: not named like a run artifact folder (MLflow lists a run's "policy/" with a model "policy")
+MODEL_NAME, MODEL_TYPE = "dqn_policy", "marl_restore.dqn_policy"
 
 
 def tracking_uri(cfg: Config | None = None) -> str:
@@ -28,7 +51,18 @@ def tracking_uri(cfg: Config | None = None) -> str:
     return uri or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
 
 
-def flatten(cfg: Config) -> dict[str, str]:
+def uri_key(cfg: Config) -> str:
+    """Where the store's URI came from, for error messages."""
+    return "MLFLOW_TRACKING_URI" if not cfg.tracking.uri and os.environ.get("MLFLOW_TRACKING_URI") else "tracking.uri"
+
+
+def training_params(cfg: Config) -> dict[str, str]:
+    """The config a training run uses, flattened: no other task's keys, no scenario distribution
+    when the scenario is fixed."""
+    data = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in UNUSED_IN_TRAINING}
+    if cfg.scenario.kind == "fixed":
+        data["scenario"] = {"kind": "fixed"}
+        data["train"].pop("validation_scenarios")
     out = {}
 
     def walk(prefix, node):
@@ -38,8 +72,79 @@ def flatten(cfg: Config) -> dict[str, str]:
         else:
             out[prefix] = str(node)[:6000]
 
-    walk("", dataclasses.asdict(cfg))
+    walk("", data)
     return out
+
+
+def _proc_start(pid: int) -> str | None:
+    """The process's start time in clock ticks since boot (Linux), which a reused pid does not share."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def process_tags() -> dict[str, str]:
+    tags = {"host": socket.gethostname(), "pid": str(os.getpid())}
+    started = _proc_start(os.getpid())
+    return tags | ({"pid_started": started} if started else {})
+
+
+def process_alive(tags: dict[str, str]) -> bool | None:
+    """Whether the process a run's tags name still runs: None when it cannot be told (another host,
+    no pid tag)."""
+    if tags.get("host") != socket.gethostname() or not tags.get("pid", "").isdigit():
+        return None
+    pid = int(tags["pid"])
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        pass
+    started = tags.get("pid_started")
+    return started is None or _proc_start(pid) == started
+
+
+def source_tags() -> dict[str, str]:
+    """The context tags ``mlflow.start_run`` would set (MlflowClient.create_run sets none): user,
+    source, and the git commit when the package sits in a git work tree."""
+    tags = {"mlflow.source.name": "marl_restore", "mlflow.source.type": "LOCAL"}
+    with contextlib.suppress(Exception):
+        tags["mlflow.user"] = getpass.getuser()
+    root = Path(__file__).resolve().parents[2]
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        top = subprocess.run(["git", "-C", str(root), "rev-parse", "--show-toplevel", "HEAD"], capture_output=True,
+                             text=True, timeout=5, check=True).stdout.split()
+        if len(top) == 2 and Path(top[0]).resolve() == root:  # not a git tree the package merely sits in
+            tags["mlflow.source.git.commit"] = top[1]
+    return tags
+
+
+@contextlib.contextmanager
+def store_calls(timeout: float):
+    """HTTP requests to the store wait at most ``timeout`` s and are not retried by MLflow (the
+    tracker retries on its own schedule); no download progress bars, no run links printed to stdout."""
+    values = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", "MLFLOW_HTTP_REQUEST_TIMEOUT": str(max(1, math.ceil(timeout))),
+              "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false", "MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT": "true"}
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def reason(exc: BaseException) -> str:
+    """The innermost cause of a store error, on one line."""
+    while (exc.__cause__ or exc.__context__) is not None:
+        exc = exc.__cause__ or exc.__context__
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
 
 
 @contextlib.contextmanager
@@ -58,63 +163,179 @@ def store_lock(uri: str):
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-class Tracker:
-    """A run in the MLflow store. Use as a context manager: failed runs end FAILED, interrupts KILLED."""
+def check_store(cfg: Config) -> None:
+    """The store answers and takes writes, or a ConfigError naming it: a sqlite file that opens as a
+    database in a folder that can be made (its tables are created here, on first use), any other store
+    answering within ``tracking.timeout`` s."""
+    uri, timeout, key = tracking_uri(cfg), cfg.tracking.timeout, uri_key(cfg)
+    if uri.startswith("sqlite:///"):
+        db = Path(uri.removeprefix("sqlite:///"))
+        try:
+            db.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{key}: cannot create the folder of the MLflow store {uri} ({reason(exc)})") from None
+        try:
+            with contextlib.closing(sqlite3.connect(db, timeout=timeout)) as connection:
+                connection.execute("PRAGMA schema_version")  # a file that is no database fails here
+        except sqlite3.Error as exc:
+            raise ConfigError(f"{key}: {db} is not a usable sqlite database ({reason(exc)})") from None
+    try:
+        with store_calls(timeout), store_lock(uri):
+            MlflowClient(tracking_uri=uri).search_experiments(max_results=1)
+    except Exception as exc:
+        raise ConfigError(f"{key}: the MLflow store {uri} does not answer ({reason(exc)}; "
+                          f"waited at most {timeout:g} s)") from None
 
-    def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str]):
-        self.uri = tracking_uri(cfg)
-        with store_lock(self.uri):
-            self.client = MlflowClient(tracking_uri=self.uri)
-            exp = self.client.get_experiment_by_name(experiment)
+
+@dataclasses.dataclass
+class Cursor:
+    """How much of a run's log one store holds."""
+
+    tags: set = dataclasses.field(default_factory=set)
+    metrics: int = 0
+    artifacts: int = 0
+    model_id: str | None = None
+    model_done: bool = False
+    ended: bool = False
+
+
+class Tracker:
+    """A run in the MLflow store. Use as a context manager: failed runs end FAILED, interrupts KILLED.
+
+    Everything logged is kept (``tags``, ``metrics``, ``artifacts``, the policy ``model``) with a
+    :class:`Cursor` of what the store took; a failed delivery is retried later, never raised."""
+
+    def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str], directory: Path):
+        self.uri, self.timeout, self.retry_seconds = tracking_uri(cfg), cfg.tracking.timeout, cfg.tracking.retry_seconds
+        self.experiment, self.run_name, self.directory = experiment, run_name, Path(directory)
+        self.params = [Param(k, v) for k, v in training_params(cfg).items()]
+        self.tags = {**source_tags(), **process_tags(), **{k: str(v) for k, v in tags.items()}}
+        self.metrics: list[Metric] = []
+        self.artifacts: list[tuple[Path, str | None]] = []
+        self.model: list[tuple[Path, str | None]] = []
+        self.status: str | None = None
+        self.failures, self.retry_at, self.fallback = 0, 0.0, None
+        try:
+            with store_calls(self.timeout):
+                self.client, self.experiment_id, self.run_id = self._create_run(self.uri, self.tags)
+        except Exception as exc:
+            raise ConfigError(f"{uri_key(cfg)}: cannot create a run in the MLflow store {self.uri} "
+                              f"({reason(exc)})") from None
+        self.cursor = Cursor(tags=set(self.tags))
+
+    def _create_run(self, uri: str, tags: dict[str, str]) -> tuple[MlflowClient, str, str]:
+        with store_lock(uri):  # a new client of a fresh sqlite store creates its tables
+            client = MlflowClient(tracking_uri=uri)
+            exp = client.get_experiment_by_name(self.experiment)
             if exp is None:
                 artifacts = None
-                if self.uri.startswith("sqlite:///"):
-                    artifacts = (Path(self.uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
-                experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts)
+                if uri.startswith("sqlite:///"):
+                    artifacts = (Path(uri.removeprefix("sqlite:///")).parent / "mlruns").resolve().as_uri()
+                experiment_id = client.create_experiment(self.experiment, artifact_location=artifacts)
             else:
                 experiment_id = exp.experiment_id
-        self.run = self.client.create_run(experiment_id, run_name=run_name,
-                                          tags={k: str(v) for k, v in tags.items()})
-        self.run_id = self.run.info.run_id
-        self._pending: list[Metric] = []
-        params = [Param(k, v) for k, v in flatten(cfg).items()]
-        for i in range(0, len(params), 100):
-            self.client.log_batch(self.run_id, params=params[i:i + 100])
+        run_id = client.create_run(experiment_id, run_name=self.run_name, tags=tags).info.run_id
+        for i in range(0, len(self.params), 100):
+            client.log_batch(run_id, params=self.params[i:i + 100])
+        return client, experiment_id, run_id
 
     def log(self, metrics: dict[str, float], step: int) -> None:
         """Buffered: nothing reaches the store until flush()."""
         now = int(time.time() * 1000)
         for key, value in metrics.items():
             if value is not None and math.isfinite(float(value)):
-                self._pending.append(Metric(key, float(value), now, int(step)))
-
-    def flush(self) -> None:
-        while self._pending:
-            batch, self._pending = self._pending[:MAX_BATCH], self._pending[MAX_BATCH:]
-            self.client.log_batch(self.run_id, metrics=batch)
-
-    def log_final(self, results: dict) -> None:
-        numeric = {k: float(v) for k, v in results.items()
-                   if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
-        numeric.update({k: float(v) for k, v in results.items() if isinstance(v, bool)})
-        self.log(numeric, step=0)
-        self.flush()
+                self.metrics.append(Metric(key, float(value), now, int(step)))
 
     def set_tags(self, tags: dict[str, str]) -> None:
-        self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+        self.tags.update({k: str(v) for k, v in tags.items()})
+        self.cursor.tags -= set(tags)
 
     def artifact(self, path: Path | str, subdir: str | None = None) -> None:
-        path = Path(path)
-        if path.is_dir():
-            self.client.log_artifacts(self.run_id, str(path), subdir)
-        elif path.is_file():
-            self.client.log_artifact(self.run_id, str(path), subdir)
+        """A file or a folder (uploaded at the next flush)."""
+        if Path(path).exists():
+            self.artifacts.append((Path(path), subdir))
 
-    def end(self, status: str) -> None:
+    def log_model(self, files: list[tuple[Path, str | None]]) -> None:
+        """An MLflow logged model (the run's Models column) holding ``files`` (path, folder inside the model)."""
+        self.model = files
+
+    def _deliver(self, client: MlflowClient, experiment_id: str, run_id: str, cursor: Cursor) -> None:
+        """Whatever ``cursor`` says the store lacks; raises on the first failure, the cursor kept."""
+        tags = [RunTag(k, v) for k, v in self.tags.items() if k not in cursor.tags]
+        if tags:
+            client.log_batch(run_id, tags=tags)
+            cursor.tags |= {t.key for t in tags}
+        while cursor.metrics < len(self.metrics):
+            batch = self.metrics[cursor.metrics:cursor.metrics + MAX_BATCH]
+            client.log_batch(run_id, metrics=batch)
+            cursor.metrics += len(batch)
+        while cursor.artifacts < len(self.artifacts):
+            path, subdir = self.artifacts[cursor.artifacts]
+            (client.log_artifacts if path.is_dir() else client.log_artifact)(run_id, str(path), subdir)
+            cursor.artifacts += 1
+        if self.model and not cursor.model_done:
+            if cursor.model_id is None:
+                cursor.model_id = client.create_logged_model(experiment_id, name=MODEL_NAME, source_run_id=run_id,
+                                                             model_type=MODEL_TYPE).model_id
+            for path, subdir in self.model:
+                upload = client.log_model_artifacts if path.is_dir() else client.log_model_artifact
+                upload(cursor.model_id, str(path), subdir)
+            client.finalize_logged_model(cursor.model_id, "READY")
+            step = max((m.step for m in self.metrics), default=0)
+            client.log_outputs(run_id, [LoggedModelOutput(cursor.model_id, step)])
+            cursor.model_done = True
+        if self.status is not None and not cursor.ended:
+            client.set_terminated(run_id, status=self.status)
+            cursor.ended = True
+
+    def flush(self, force: bool = False) -> bool:
+        """Send what the store lacks (unless backing off after a failure); True when it holds everything."""
+        if not force and time.monotonic() < self.retry_at:
+            return False
         try:
-            self.flush()
-        finally:
-            self.client.set_terminated(self.run_id, status=status)
+            with store_calls(self.timeout):
+                self._deliver(self.client, self.experiment_id, self.run_id, self.cursor)
+        except Exception as exc:
+            self.failures += 1
+            self.retry_at = time.monotonic() + min(2.0 ** (self.failures - 1), self.retry_seconds)
+            if self.failures == 1:
+                log.warning("tracking: the MLflow store %s failed (%s); training goes on, %d metric values "
+                            "buffered, retrying", self.uri, reason(exc), len(self.metrics) - self.cursor.metrics)
+            return False
+        if self.failures:
+            log.info("tracking: the MLflow store %s answers again; everything buffered is delivered", self.uri)
+            self.failures = 0
+        return True
+
+    def end(self, status: str, wait: float | None = None) -> None:
+        """The run's status, after everything else; a store that keeps failing for ``wait`` seconds
+        (default ``retry_seconds``) leaves the whole run in the local fallback store."""
+        self.status = status
+        deadline = time.monotonic() + (self.retry_seconds if wait is None else wait)
+        try:
+            while not self.flush(force=True):
+                if time.monotonic() >= deadline:
+                    self.fallback = self._write_fallback()
+                    return
+                time.sleep(max(0.0, min(self.retry_at, deadline) - time.monotonic()))
+        except KeyboardInterrupt:  # a second stop request: no more waiting
+            self.fallback = self._write_fallback()
+
+    def _write_fallback(self) -> dict | None:
+        folder = self.directory / "fallback"
+        uri = f"sqlite:///{(folder / 'mlflow.db').resolve()}"
+        tags = {**self.tags, "fallback_of": f"{self.uri} run {self.run_id}"}
+        try:
+            client, experiment_id, run_id = self._create_run(uri, tags)
+            self._deliver(client, experiment_id, run_id, Cursor(tags=set(tags)))
+        except Exception as exc:
+            log.error("tracking: the MLflow store %s failed and so did the local fallback store %s (%s); the run's "
+                      "files stay in %s", self.uri, uri, reason(exc), self.directory)
+            return None
+        log.warning("tracking: the MLflow store %s did not take the run %s; everything it logged (%d metric "
+                    "values, %d artifacts) is in the local store %s, run %s", self.uri, self.run_id,
+                    len(self.metrics), len(self.artifacts), uri, run_id)
+        return {"uri": uri, "run_id": run_id, "unreachable": self.uri, "original_run_id": self.run_id}
 
     def __enter__(self) -> "Tracker":
         return self
@@ -123,7 +344,7 @@ class Tracker:
         if exc_type is None:
             self.end("FINISHED")
         elif issubclass(exc_type, KeyboardInterrupt):
-            self.end("KILLED")
+            self.end("KILLED", wait=0)  # a stop request does not wait for the store
         else:
             self.end("FAILED")
         return False

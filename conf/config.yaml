@@ -9,6 +9,7 @@ defaults:
   - env: default
   - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
+  - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
@@ -52,6 +53,10 @@ scenarios:           # the held-out set task=evaluate runs on (disjoint from tra
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory
+  timeout: 5           # seconds a store request may take; a store that does not answer at start-up is an error
+  retry_seconds: 60    # a store failing mid-run: training goes on, deliveries are retried (back-off up to this),
+                       #   the end retries this long, then writes everything to <run dir>/fallback/mlflow.db
+  log_checkpoints: false   # upload checkpoints/ and the replay buffers (MBs per run) to the store too
 
 report:
   feeders: [ieee13]    # MLflow experiments (one per feeder) summarised by task=report

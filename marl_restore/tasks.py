@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import importlib
-import sys
+import logging
 
 from omegaconf import DictConfig
 
 from .config import typed
 from .errors import ConfigError
 from .results import write_results
+
+log = logging.getLogger(__name__)
 
 
 # task name -> "module:function" (imported when the task runs, so each task loads only its layers)
@@ -24,10 +26,14 @@ def run_task(composed: DictConfig) -> dict:
     cfg = typed(composed)
     if cfg.task not in TASKS:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
+    if cfg.task == "train":
+        from .tracking import check_store
+
+        check_store(cfg)  # before any work, and before torch loads
     module, function = TASKS[cfg.task].split(":")
     results = getattr(importlib.import_module(f"marl_restore.{module}"), function)(cfg)
     path = write_results(results)
-    print(f"results: {path}", file=sys.stderr)
+    log.info(f"results: {path}")
     return results
 
 

@@ -8,6 +8,7 @@ so that no host is named here. Every file, and the project's case-fix copies, is
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -175,5 +176,5 @@ def ensure_feeder(feeder_dir: str, root: str | os.PathLike | None = None, *, ver
 def fetch_task(cfg) -> dict:
     """``task=fetch_feeders``: fetch (or verify) the feeder cache."""
     root = fetch(feeder_root(cfg.feeders.root))
-    print(f"feeders ready and verified in {root}")
+    logging.getLogger(__name__).info(f"feeders ready and verified in {root}")
     return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}

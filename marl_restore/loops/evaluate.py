@@ -3,18 +3,19 @@
     python -m marl_restore task=evaluate feeder=ieee123 scenario=random policy=P \
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
-``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``greedy`` (centralized
-look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the per-scenario optimum as a switching
-plan). Scenarios come from the command's ``scenario`` distribution (``fixed``: the spec's one case)
-and ``scenarios`` set; every policy is executed with a power-flow check before each action
-(:mod:`marl_restore.policies.execution`). Per scenario: restored weighted load, the optimum (cached,
-with its status and bound), the gap to it (and to the bound), steps, seconds, violations (executed
-violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
+``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
+logged model), ``greedy`` (centralized look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the
+per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
+distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
+power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
+weighted load, the optimum (cached, with its status and bound), the gap to it (and to the bound),
+steps, seconds, violations (executed violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
 scenarios.csv and gap_distribution.png sit beside it.
 """
 
 from __future__ import annotations
 
+import logging
 import csv
 import dataclasses
 import statistics
@@ -32,7 +33,9 @@ from ..optimum import optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
-from ..tracking import tracking_uri
+from ..tracking import check_store, store_calls, tracking_uri
+
+log = logging.getLogger(__name__)
 
 BASELINES = ("greedy", "greedy_local", "milp")
 
@@ -50,8 +53,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         return source, lambda: execute(env, GreedyLocal(env)), None
     if not source:
-        raise ConfigError(f"policy: give a run directory, runs:/RUN_ID or one of {list(BASELINES)}")
-    folder = fetch_run(source, tracking_uri(cfg))
+        raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")
+    with store_calls(cfg.tracking.timeout):
+        if source.startswith(("runs:/", "models:/")):
+            check_store(cfg)
+        folder = fetch_run(source, tracking_uri(cfg))
     trained = run_config(folder)
     if trained.feeder.spec != cfg.feeder.spec:
         raise ConfigError(f"policy: {source} was trained on {trained.feeder.spec}, not {cfg.feeder.spec}")
@@ -116,10 +122,10 @@ def evaluate_task(cfg: Config) -> dict:
     write_csv(rows, out / "scenarios.csv")
     summary = aggregate(rows)
     gap_figure(rows, name, out / "gap_distribution.png")
-    print(f"{name} on {len(rows)} {cfg.scenarios.split} scenario(s) of {grid.spec.name}: mean gap "
-          f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
-          f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
-          f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
+    log.info(f"{name} on {len(rows)} {cfg.scenarios.split} scenario(s) of {grid.spec.name}: mean gap "
+             f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
+             f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
+             f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
             "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
             "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}

@@ -76,7 +76,7 @@ optimum:
     max_rounds: 100  # MILP solve + OpenDSS check rounds
 
 map:
-  state: optimum     # task=feeder_map highlights: optimum (verified) | post_outage | none (layout only)
+  state: optimum     # task=feeder_map highlights: optimum (the optimum task's answer) | post_outage | none (layout only)
 
 hydra:
   job:

@@ -344,14 +344,40 @@ def _section_kw(topo: Topology, mg: Microgrid, child: str, stops: set[str]) -> t
     return kw, sum(len(topo.bus_loads.get(n, [])) for n in buses), buses
 
 
-def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid]) -> None:
+def _breaker_sections(topo: Topology, mg: Microgrid) -> list:
+    """(kW, breaker, buses) of each breaker's section; refreshes each breaker's kW and load count."""
+    stops = {b.child for b in mg.breakers}
+    out = []
+    for b in mg.breakers:
+        kw, count, buses = _section_kw(topo, mg, b.child, stops)
+        b.kw, b.n_loads = kw, count
+        out.append((kw, b, buses))
+    return out
+
+
+def _best_split(topo: Topology, mg: Microgrid, kw: float, buses: set):
+    """The primary line inside a section that best halves its kW (ties: existing switches, same phasing)."""
+    best = None
+    for n in buses:
+        for c in topo.tree.successors(n):
+            if c not in buses or not _primary_line(topo, n, c):
+                continue
+            below = _section_kw(topo, mg, c, {b.child for b in mg.breakers})[0]
+            if 0 < below < kw:
+                el = topo.tree.edges[n, c]["element"]
+                key = (max(below, kw - below), el not in topo.switches, topo.bus_phases[c] == topo.bus_phases[n], el)
+                if best is None or key < best[0]:
+                    best = (key, n, c)
+    return best
+
+
+def _place_lateral_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid], total_budget: int) -> int:
+    """1. A breaker at the head of each loaded lateral off a core, heaviest first; returns how many."""
     tree = topo.tree
     full = {}
     for mg in microgrids:
-        part = tree.subgraph(mg.buses)
-        full.update(subtree_kw(part, topo.bus_kw, mg.root))
-    # 1. lateral heads off each core: (kw, microgrid, parent, child)
-    laterals = []
+        full.update(subtree_kw(tree.subgraph(mg.buses), topo.bus_kw, mg.root))
+    laterals = []  # (kw, microgrid, parent, child)
     for mg in microgrids:
         for n in mg.core:
             for c in tree.successors(n):
@@ -359,7 +385,6 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
                     laterals.append((full[c], mg.name, n, c))
     laterals.sort(key=lambda x: (-x[0], x[1], x[3]))
     by_name = {mg.name: mg for mg in microgrids}
-    total_budget = plan.breakers or sum(mg.budget for mg in microgrids)
     used = 0
     for kw, name, n, c in laterals:
         mg = by_name[name]
@@ -370,31 +395,14 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
         n, c = _canonical(topo, mg.buses, n, c)
         mg.breakers.append(Breaker(tree.edges[n, c]["element"], c))
         used += 1
+    return used
 
-    # 2. split the heaviest section where it best halves
-    def sections(mg):
-        stops = {b.child for b in mg.breakers}
-        out = []
-        for b in mg.breakers:
-            kw, count, buses = _section_kw(topo, mg, b.child, stops)
-            b.kw, b.n_loads = kw, count
-            out.append((kw, b, buses))
-        return out
 
-    def best_split(mg, kw, buses):
-        best = None
-        for n in buses:
-            for c in tree.successors(n):
-                if c not in buses or not _primary_line(topo, n, c):
-                    continue
-                below = _section_kw(topo, mg, c, {b.child for b in mg.breakers})[0]
-                if 0 < below < kw:
-                    el = tree.edges[n, c]["element"]
-                    key = (max(below, kw - below), el not in topo.switches, topo.bus_phases[c] == topo.bus_phases[n], el)
-                    if best is None or key < best[0]:
-                        best = (key, n, c)
-        return best
-
+def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid]) -> None:
+    """Lateral heads first, then split the heaviest section where it best halves, until the budget is used."""
+    total_budget = plan.breakers or sum(mg.budget for mg in microgrids)
+    used = _place_lateral_breakers(topo, plan, microgrids, total_budget)
+    by_name = {mg.name: mg for mg in microgrids}
     while True:
         pool = [mg for mg in microgrids if (not plan.microgrids and used < total_budget)
                 or (plan.microgrids and len(mg.breakers) < mg.budget)]
@@ -402,20 +410,20 @@ def _place_breakers(topo: Topology, plan: CasePlan, microgrids: list[Microgrid])
             break
         candidates = []
         for mg in pool:
-            for kw, b, buses in sections(mg):
-                split = best_split(mg, kw, buses)
+            for kw, b, buses in _breaker_sections(topo, mg):
+                split = _best_split(topo, mg, kw, buses)
                 if split:
                     candidates.append((kw, mg.name, split))
         if not candidates:
             raise ValueError(f"{plan.name}: breaker budget cannot be used (no section left to split)")
         kw, name, (_, n, c) = max(candidates, key=lambda x: (x[0], x[1]))
         n, c = _canonical(topo, by_name[name].buses, n, c)
-        by_name[name].breakers.append(Breaker(tree.edges[n, c]["element"], c))
+        by_name[name].breakers.append(Breaker(topo.tree.edges[n, c]["element"], c))
         used += 1
     for mg in microgrids:
-        sections(mg)
+        _breaker_sections(topo, mg)
         mg.core_kw = max(0.0, math.fsum(topo.bus_kw.get(n, 0.0) for n in mg.buses) - mg.controllable_kw)
-        depth = nx.shortest_path_length(tree.subgraph(mg.buses), mg.root)
+        depth = nx.shortest_path_length(topo.tree.subgraph(mg.buses), mg.root)
         mg.breakers.sort(key=lambda b: (depth[b.child], b.element))
 
 

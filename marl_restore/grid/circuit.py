@@ -95,6 +95,16 @@ class Circuit(Topology):
         return bus, sorted({n for n in nodes if n > 0})
 
     def _build(self) -> None:
+        """Check the spec against the feeder, insert breakers and DERs, apply the outage, build sections."""
+        self._check_references()
+        self._apply_kw_overrides()
+        self._insert_breakers()
+        self._insert_ders()
+        self._apply_outage()
+        self._build_sections()
+
+    def _check_references(self) -> None:
+        """Every element, bus, line and load the spec names exists in the feeder."""
         spec, dss = self.spec, self.dss
         buses = set(dss.Circuit.AllBusNames())
         loads = set(dss.Loads.AllNames())
@@ -118,8 +128,10 @@ class Circuit(Topology):
                 if ld.name not in loads:
                     raise self._error(f"breakers.{b.name}.loads", f"unknown load '{ld.name}'")
 
-        # Rated-kW overrides scale kW and kvar together.
-        for b in spec.breakers:
+    def _apply_kw_overrides(self) -> None:
+        """Rated-kW overrides scale kW and kvar together."""
+        dss = self.dss
+        for b in self.spec.breakers:
             for ld in b.loads:
                 if ld.kw is not None:
                     dss.Loads.Name(ld.name)
@@ -128,7 +140,9 @@ class Circuit(Topology):
                         dss.Loads.kW(ld.kw)
                         dss.Loads.kvar(kvar * ld.kw / kw)
 
-        # Breakers: an existing line, or a new ideal switch between the loads' bus and the loads.
+    def _insert_breakers(self) -> None:
+        """Breakers: an existing line, or a new ideal switch between the loads' bus and the loads."""
+        spec, dss = self.spec, self.dss
         self.breaker_names = [b.name for b in spec.breakers]
         self.post_outage_state = (0,) * len(self.breaker_names)
         self._breaker_elements = []
@@ -156,7 +170,9 @@ class Circuit(Topology):
                 self._cmd(f"load.{ld.name}.bus1={b.name}_load{suffix}")
             self._breaker_elements.append(f"line.{b.name}")
 
-        # DERs: every unit is a PQ generator; grid-forming units also get a Vsource behind a switch.
+    def _insert_ders(self) -> None:
+        """DERs: every unit is a PQ generator; grid-forming units also get a Vsource behind a switch."""
+        spec, dss = self.spec, self.dss
         self.der_names = [d.name for d in spec.ders]
         rated_amps, der_nodes = [], []
         for d in spec.ders:
@@ -179,8 +195,12 @@ class Circuit(Topology):
                           "r1=0.0001 x1=0.0001 r0=0.0001 x0=0.0001")
                 self._cmd(f"new line.{d.name}_gfm phases=3 bus1={d.name}_gfm.{ph} bus2={bus}.{ph} switch=yes "
                           "normamps=100000 emergamps=100000")
+        self.der_rated_amps = np.array(rated_amps)  # per phase, at nominal voltage
+        self.der_nodes = der_nodes  # the bus nodes (phases) each DER connects to
 
-        # Voltage bases while the substation still feeds the circuit, then the outage.
+    def _apply_outage(self) -> None:
+        """Voltage bases while the substation still feeds the circuit, then the outage, all switches open."""
+        spec = self.spec
         self._cmd("calcvoltagebases")
         for el in spec.outage:
             self._cmd(f"open {el} term=1")
@@ -194,10 +214,6 @@ class Circuit(Topology):
         for d in spec.ders:
             if d.mode == "grid_forming":
                 self._cmd(f"open line.{d.name}_gfm term=1")
-
-        self.der_rated_amps = np.array(rated_amps)  # per phase, at nominal voltage
-        self.der_nodes = der_nodes  # the bus nodes (phases) each DER connects to
-        self._build_sections()
 
     def _set_controls(self) -> None:
         """Regulator taps and capacitor states for the restoration (controllers stay off)."""
@@ -261,8 +277,16 @@ class Circuit(Topology):
         live = self._live_sections(self._breaker_ends + all_tie_ends)
         self._disable_dead_sections(live)
         self._build_loads(section_of)
+        self._index_reads(gfm_lines)
 
-        # Vectorised reads: node -> section, PD element kinds.
+        # Microgrid bookkeeping for agents.
+        index = {n: i for i, n in enumerate(self.breaker_names)}
+        self.microgrid_names = [mg.name for mg in spec.microgrids]
+        self.microgrid_breakers = [[index[b.name] for b in mg.breakers] for mg in spec.microgrids]
+
+    def _index_reads(self, gfm_lines: set[str]) -> None:
+        """Vectorised reads: node -> section, PD element kinds and emergency/normal rating ratios."""
+        dss, spec, section_of = self.dss, self.spec, self.section_of
         gfm_buses = {f"{d.name}_gfm" for d in spec.ders}
         self._cmd("makebuslist")  # the bus list is rebuilt (reordered) after elements are added
         nodes = dss.Circuit.AllNodeNames()
@@ -282,11 +306,6 @@ class Circuit(Topology):
             emerg = dss.CktElement.EmergAmps()
             emerg_per_norm.append(dss.CktElement.NormalAmps() / emerg if emerg > 0 else 0.0)
         self._emerg_per_norm = np.array(emerg_per_norm)
-
-        # Microgrid bookkeeping for agents.
-        index = {n: i for i, n in enumerate(self.breaker_names)}
-        self.microgrid_names = [mg.name for mg in spec.microgrids]
-        self.microgrid_breakers = [[index[b.name] for b in mg.breakers] for mg in spec.microgrids]
 
     def _element_section(self, element: str) -> int:
         """Section of an element's first terminal (-1 outside every section)."""

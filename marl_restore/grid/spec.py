@@ -233,16 +233,8 @@ def _der(where: str, data) -> DERSpec:
                    kw, kva, int(phases), mode)
 
 
-def parse_spec(data, source: str = "spec") -> FeederSpec:
-    top = {"name", "master", "outage", "coupling", "limits", "microgrids", "ders", "description", "load_model", "controls",
-           "bus_coords"}
-    _keys(source, data, top, {"name", "master", "outage", "microgrids", "ders"})
-
-    coupling = data.get("coupling") or {}
-    _keys(f"{source}: coupling", coupling, {"mode", "ties"})
-    mode = _choice(f"{source}: coupling.mode", coupling.get("mode", "networked"), COUPLING_MODES)
-
-    limits_data = _keys(f"{source}: limits", data.get("limits") or {},
+def _limits(source: str, data) -> LimitsSpec:
+    limits_data = _keys(f"{source}: limits", data or {},
                         {"voltage_pu", "line_rating", "transformer_rating", "der_tolerance", "der_rating"})
     band = limits_data.get("voltage_pu", [0.95, 1.05])
     if not (isinstance(band, list) and len(band) == 2):
@@ -250,7 +242,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
     vmin, vmax = (_number(f"{source}: limits.voltage_pu", v, positive=True) for v in band)
     if not vmin < vmax:
         raise SpecError(f"{source}: limits.voltage_pu: min {vmin} must be below max {vmax}")
-    limits = LimitsSpec(
+    return LimitsSpec(
         voltage_pu=(vmin, vmax),
         line_rating=_choice(f"{source}: limits.line_rating", limits_data.get("line_rating", "normal"), RATING_MODES),
         transformer_rating=_choice(f"{source}: limits.transformer_rating",
@@ -259,29 +251,36 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         der_rating=_choice(f"{source}: limits.der_rating", limits_data.get("der_rating", "per_phase"), DER_RATINGS),
     )
 
-    controls_data = _keys(f"{source}: controls", data.get("controls") or {}, {"regulator_taps", "capacitors"})
-    controls = ControlsSpec(
+
+def _controls(source: str, data) -> ControlsSpec:
+    controls_data = _keys(f"{source}: controls", data or {}, {"regulator_taps", "capacitors"})
+    return ControlsSpec(
         regulator_taps=_choice(f"{source}: controls.regulator_taps",
                                controls_data.get("regulator_taps", "base_case"), REGULATOR_TAPS),
         capacitors=_choice(f"{source}: controls.capacitors", controls_data.get("capacitors", "base_case"),
                            CAPACITOR_STATES),
     )
-    bus_coords = data.get("bus_coords")
-    bus_coords = None if bus_coords is None else dss_name(f"{source}: bus_coords", bus_coords, "path")
 
-    if not isinstance(data["ders"], list) or not data["ders"]:
+
+def _ders(source: str, data) -> tuple[DERSpec, ...]:
+    if not isinstance(data, list) or not data:
         raise SpecError(f"{source}: ders: expected a non-empty list")
-    ders = tuple(_der(f"{source}: ders[{i}]", d) for i, d in enumerate(data["ders"]))
-    der_mode = {}
+    ders = tuple(_der(f"{source}: ders[{i}]", d) for i, d in enumerate(data))
+    seen = set()
     for i, d in enumerate(ders):
-        if d.name in der_mode:
+        if d.name in seen:
             raise SpecError(f"{source}: ders[{i}].name: DER '{d.name}' is defined twice")
-        der_mode[d.name] = d.mode
+        seen.add(d.name)
+    return ders
 
-    if not isinstance(data["microgrids"], list) or not data["microgrids"]:
+
+def _microgrids(source: str, data, ders: tuple[DERSpec, ...]) -> tuple[MicrogridSpec, ...]:
+    """Microgrids, each breaker, load and DER in exactly one, each with a grid-forming DER."""
+    if not isinstance(data, list) or not data:
         raise SpecError(f"{source}: microgrids: expected a non-empty list")
+    der_mode = {d.name: d.mode for d in ders}
     microgrids, owner, der_owner, load_owner = [], {}, {}, {}
-    for i, mg in enumerate(data["microgrids"]):
+    for i, mg in enumerate(data):
         where = f"{source}: microgrids[{i}]"
         _keys(where, mg, {"name", "breakers", "ders"}, {"name", "breakers"})
         name = dss_name(f"{where}.name", mg["name"])
@@ -312,11 +311,12 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
     for i, d in enumerate(ders):
         if d.name not in der_owner:
             raise SpecError(f"{source}: ders[{i}]: DER '{d.name}' is in no microgrid (list it in a microgrid's ders)")
+    return tuple(microgrids)
 
-    outage = _name_list(f"{source}: outage", data["outage"], "element")
-    ties = _name_list(f"{source}: coupling.ties", coupling.get("ties"), "element")
-    # Each switched OpenDSS element once: an outage element that is also a tie, a line that is two breakers,
-    # or a new switch named like a grid-forming link would make switches alias each other.
+
+def _check_switched_once(source: str, outage, ties, microgrids, ders) -> None:
+    """Each switched OpenDSS element once: an outage element that is also a tie, a line that is two breakers,
+    or a new switch named like a grid-forming link would make switches alias each other."""
     elements = [(f"outage[{i}]", e) for i, e in enumerate(outage)]
     elements += [(f"coupling.ties[{i}]", e) for i, e in enumerate(ties)]
     elements += [(f"microgrids[{i}].breakers[{j}].{'line' if b.line else 'name'}",
@@ -329,16 +329,31 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
             raise SpecError(f"{source}: {key}: element '{element}' is also {first[element]}")
         first[element] = key
 
+
+def parse_spec(data, source: str = "spec") -> FeederSpec:
+    top = {"name", "master", "outage", "coupling", "limits", "microgrids", "ders", "description", "load_model", "controls",
+           "bus_coords"}
+    _keys(source, data, top, {"name", "master", "outage", "microgrids", "ders"})
+    coupling = data.get("coupling") or {}
+    _keys(f"{source}: coupling", coupling, {"mode", "ties"})
+    mode = _choice(f"{source}: coupling.mode", coupling.get("mode", "networked"), COUPLING_MODES)
+    bus_coords = data.get("bus_coords")
+    bus_coords = None if bus_coords is None else dss_name(f"{source}: bus_coords", bus_coords, "path")
+    ders = _ders(source, data["ders"])
+    microgrids = _microgrids(source, data["microgrids"], ders)
+    outage = _name_list(f"{source}: outage", data["outage"], "element")
+    ties = _name_list(f"{source}: coupling.ties", coupling.get("ties"), "element")
+    _check_switched_once(source, outage, ties, microgrids, ders)
     return FeederSpec(
         name=dss_name(f"{source}: name", data["name"]),
         master=dss_name(f"{source}: master", data["master"], "path"),
         outage=outage,
-        microgrids=tuple(microgrids),
+        microgrids=microgrids,
         ders=ders,
         coupling=mode,
         ties=ties,
-        limits=limits,
-        controls=controls,
+        limits=_limits(source, data.get("limits")),
+        controls=_controls(source, data.get("controls")),
         bus_coords=bus_coords,
         load_model=_choice(f"{source}: load_model", data.get("load_model", "constant_power"), LOAD_MODELS),
         description=str(data.get("description") or ""),

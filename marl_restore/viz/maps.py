@@ -44,23 +44,18 @@ def section_microgrid(grid: RestorationGrid) -> dict[int, int]:
     return owner
 
 
-def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feeder_map.png", *,
-                    title: str | None = None, dpi: int = 110) -> Path:
-    """Write the map of ``grid`` to ``path`` (PNG); with a breaker ``state``, its energized part is bold."""
-    pos = bus_positions(grid)
-    owner = section_microgrid(grid)
-    colours = plt.get_cmap("tab10").colors
-    mg_of_bus = {b: owner.get(grid.section_of.get(b, -1)) for b in grid.graph}
+def _energized_sections(grid: RestorationGrid, state) -> set[int]:
     energized: set[int] = set()
-    result = None
-    if state is not None:
-        result = grid.evaluate(state)
-        for isl in grid.islands(state):
-            if any(s in isl for i, s in enumerate(grid.der_section) if grid.der_grid_forming[i]):
-                energized |= isl
+    for isl in grid.islands(state):
+        if any(s in isl for i, s in enumerate(grid.der_section) if grid.der_grid_forming[i]):
+            energized |= isl
+    return energized
 
-    big = len(grid.graph) > 1000
-    fig, ax = plt.subplots(figsize=(11, 9) if big else (9, 7.5))
+
+def _draw_lines(ax, grid, pos, mg_of_bus, state, big: bool) -> None:
+    """Every series element as a segment in its microgrid's colour; the energized part bold."""
+    colours = plt.get_cmap("tab10").colors
+    energized = _energized_sections(grid, state) if state is not None else set()
     segments, seg_colour, seg_width = [], [], []
     for u, v in grid.graph.edges:
         if u not in pos or v not in pos:
@@ -72,17 +67,19 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
         seg_colour.append(matplotlib.colors.to_rgba(colour, 1.0 if on or state is None else 0.35))
         seg_width.append((2.6 if big else 3.2) if on else (0.8 if big else 1.2))
     ax.add_collection(LineCollection(segments, colors=seg_colour, linewidths=seg_width, zorder=1))
+    if big:  # bus dots and labels only where they stay readable
+        return
+    shown = [b for b in grid.graph if b in pos and not b.endswith("_load")]
+    ax.scatter([pos[b][0] for b in shown], [pos[b][1] for b in shown], s=14, zorder=2,
+               c=[colours[mg_of_bus[b] % 10] if mg_of_bus[b] is not None else OUTSIDE for b in shown])
+    if len(grid.graph) < 60:
+        for b in shown:
+            ax.annotate(b, pos[b], fontsize=7, xytext=(3, 3), textcoords="offset points")
 
-    if not big:  # bus dots and labels only where they stay readable
-        xs = [pos[b][0] for b in grid.graph if b in pos and not b.endswith("_load")]
-        ys = [pos[b][1] for b in grid.graph if b in pos and not b.endswith("_load")]
-        cs = [colours[mg_of_bus[b] % 10] if mg_of_bus[b] is not None else OUTSIDE
-              for b in grid.graph if b in pos and not b.endswith("_load")]
-        ax.scatter(xs, ys, s=14, c=cs, zorder=2)
-        if len(grid.graph) < 60:
-            for b in grid.graph:
-                if b in pos and not b.endswith("_load"):
-                    ax.annotate(b, pos[b], fontsize=7, xytext=(3, 3), textcoords="offset points")
+
+def _draw_switches_and_ders(ax, grid, pos, state, big: bool) -> None:
+    """Breakers (filled when closed), ties, and DERs with their kW."""
+    colours = plt.get_cmap("tab10").colors
 
     def element_xy(element: str) -> tuple[float, float] | None:
         pts = [pos[b] for b in grid.element_buses(element)[:2] if b in pos]
@@ -94,18 +91,17 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
     for m, indices in enumerate(grid.microgrid_breakers):
         for b in indices:
             xy = element_xy(grid.breaker_elements[b])
-            if xy is None:
-                continue
-            closed = state is not None and state[b]
-            ax.scatter(*xy, marker="s", s=size, zorder=4, edgecolors="black", linewidths=0.8,
-                       facecolors=colours[m % 10] if closed else "white")
+            if xy is not None:
+                closed = state is not None and state[b]
+                ax.scatter(*xy, marker="s", s=size, zorder=4, edgecolors="black", linewidths=0.8,
+                           facecolors=colours[m % 10] if closed else "white")
     for tie in grid.spec.ties:
         xy = element_xy(tie)
         if xy is not None:
             closed = grid.spec.coupling == "networked"
             ax.scatter(*xy, marker="D", s=size * 1.3, zorder=4, edgecolors="black", linewidths=1.0,
                        facecolors="black" if closed else "white")
-    for i, der in enumerate(grid.spec.ders):
+    for der in grid.spec.ders:
         xy = pos.get(der.bus.split(".")[0])
         if xy is None:
             continue
@@ -115,6 +111,9 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
         ax.annotate(f"{der.name} {der.kw:g} kW", xy, fontsize=7 if big else 8, xytext=(5, -10),
                     textcoords="offset points", zorder=6)
 
+
+def _legend(ax, grid) -> None:
+    colours = plt.get_cmap("tab10").colors
     handles = [Line2D([], [], color=colours[m % 10], lw=3,
                       label=f"{mg.name}: {len(mg.breakers)} breakers") for m, mg in enumerate(grid.spec.microgrids)]
     handles += [Line2D([], [], color=OUTSIDE, lw=3, label="outside every microgrid"),
@@ -123,9 +122,23 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
                        label=f"tie ({'closed' if grid.spec.coupling == 'networked' else 'open'})"),
                 Line2D([], [], marker="^", ls="", mfc="white", mec="black", ms=10, label="DER (grid-forming)")]
     ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.85)
+
+
+def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feeder_map.png", *,
+                    title: str | None = None, dpi: int = 110) -> Path:
+    """Write the map of ``grid`` to ``path`` (PNG); with a breaker ``state``, its energized part is bold."""
+    pos = bus_positions(grid)
+    owner = section_microgrid(grid)
+    mg_of_bus = {b: owner.get(grid.section_of.get(b, -1)) for b in grid.graph}
+    big = len(grid.graph) > 1000
+    fig, ax = plt.subplots(figsize=(11, 9) if big else (9, 7.5))
+    _draw_lines(ax, grid, pos, mg_of_bus, state, big)
+    _draw_switches_and_ders(ax, grid, pos, state, big)
+    _legend(ax, grid)
     if title is None:
         title = f"{grid.spec.name}: {len(grid.microgrid_names)} microgrids, {grid.spec.coupling}"
-        if result is not None:
+        if state is not None:
+            result = grid.evaluate(state)
             title += (f"; energized (bold): {result.restored_rated_kw:.0f} kW rated of "
                       f"{grid.controllable_kw:.0f} kW, {'feasible' if result.feasible else 'infeasible'}")
     ax.set_title(title, fontsize=10)
@@ -146,7 +159,7 @@ def draw_feeder_map(grid: RestorationGrid, state=None, path: str | Path = "feede
 
 
 def feeder_map_task(cfg) -> dict:
-    """``task=feeder_map``: the case's map (``map.state``: the verified optimum, the post-outage
+    """``task=feeder_map``: the case's map (``map.state``: the optimum found (with its status), the post-outage
     state, or the layout only) as feeder_map.png in the run directory."""
     from ..results import run_dir
 

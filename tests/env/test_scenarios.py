@@ -15,8 +15,8 @@ SAMPLER = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), prior
 
 
 @pytest.fixture(scope="module")
-def grid():
-    return RestorationGrid("ieee123")
+def grid(shared_grid):
+    return shared_grid("ieee123")
 
 
 def test_draws_are_seeded_reproducible_and_feasible_at_the_start(grid):

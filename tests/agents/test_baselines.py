@@ -19,9 +19,9 @@ def test_greedy_executes_only_checked_states_and_stays_below_the_optimum():
     assert 0.95 * optimum < plan["restored_weighted"] <= optimum
 
 
-def test_greedy_sees_load_behind_nested_breakers():
+def test_greedy_sees_load_behind_nested_breakers(shared_grid):
     """On IEEE123 some sections hang behind other breakers: the look-ahead closes the whole path."""
-    grid = RestorationGrid("ieee123")
+    grid = shared_grid("ieee123")
     plan = greedy_plan(grid)
     closed = [b for b, s in zip(grid.breaker_sections, plan["state"]) if s]
     cores = grid.energized_sections(grid.post_outage_state)

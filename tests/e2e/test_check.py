@@ -13,8 +13,8 @@ from marl_restore.grid import RestorationGrid
 from marl_restore.loops.check import check_task, read_plan
 
 
-def test_check_agrees_with_the_engine_on_random_states(tmp_path):
-    grid = RestorationGrid("ieee123")
+def test_check_agrees_with_the_engine_on_random_states(tmp_path, shared_grid):
+    grid = shared_grid("ieee123")
     rng = np.random.default_rng(3)
     states = [[int(x) for x in rng.random(len(grid.breaker_names)) < p] for p in (0.1, 0.3, 0.5, 0.7, 0.9)]
     named = [b for b, s in zip(grid.breaker_names, states[0]) if s]

@@ -32,8 +32,8 @@ def name(request):
 
 
 @pytest.fixture(scope="module")
-def grids(name):
-    return {c: RestorationGrid(name, coupling=c) for c in ("networked", "isolated")}
+def grids(name, shared_grid):
+    return {c: shared_grid(name, coupling=c) for c in ("networked", "isolated")}
 
 
 def test_spec_sizes_match_the_paper(name, grids):
@@ -109,8 +109,8 @@ def test_post_outage_and_overload_in_both_modes(name, grids):
         assert on.restored_rated_kw == pytest.approx(grid.controllable_kw + grid.always_on_kw)
 
 
-def test_core_loads_are_served_and_counted():
-    grid = RestorationGrid("ieee123")
+def test_core_loads_are_served_and_counted(shared_grid):
+    grid = shared_grid("ieee123")
     result = grid.evaluate_fresh(grid.post_outage_state)
     core = {"s52a", "s53a", "s60a"}  # the mg5 core, behind no breaker (100 kW)
     assert set(np.asarray(grid.load_names)[grid.load_always_on]) == core

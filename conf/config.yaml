@@ -69,11 +69,10 @@ optimum:
   method: auto       # auto: enumeration up to max_enumeration_states, the MILP above | enumeration | milp
   max_enumeration_states: 1048576   # exact enumeration up to 2^20 breaker states
   cache: true        # reuse an optimum solved before for the same spec, feeder files, options and code (user cache dir)
-  milp:              # LinDistFlow MILP (HiGHS), every answer re-checked in OpenDSS
-    gap: 1.0e-4      # relative MIP gap per solve
-    max_nodes: 100   # branch-and-bound nodes per solve (a deterministic work cap)
-    time_limit: 60   # seconds per solve, a safety net only
-    max_rounds: 100  # MILP solve + OpenDSS check rounds
+  milp:              # bound MILP (HiGHS) + OpenDSS checks and cuts until proven (docs/optimum.md)
+    gap: 1.0e-4      # relative gap (bound - answer) / bound at which the answer counts as optimal
+    time_limit: 900  # seconds for the whole proof loop; when it ends first the status is "bounded"
+    max_rounds: 5000 # MILP solve + OpenDSS check rounds, the same cap
 
 map:
   state: optimum     # task=feeder_map highlights: optimum (verified) | post_outage | none (layout only)

@@ -133,8 +133,10 @@ class TrainConfig:
 
 @dataclass
 class MILPConfig:
+    """The bound MILP's proof loop (optimum/milp/solve.py): ``gap`` relative bound - answer that counts
+    as proven, ``time_limit`` seconds for the whole loop, ``max_rounds`` solve + check rounds."""
+
     gap: float = number(gt=0, lt=1)
-    max_nodes: int = number(ge=1)
     time_limit: float = number(gt=0)
     max_rounds: int = number(ge=1)
 

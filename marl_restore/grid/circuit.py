@@ -366,6 +366,38 @@ class Circuit(Topology):
             self._cmd(f"{name}.enabled=false")
 
 
+    def section_shunt_kvar(self) -> np.ndarray:
+        """Reactive power each section's shunts (capacitors in service, line charging) inject per phase
+        (columns: phases 1-3) at nominal, balanced voltage, kvar; the shunts of an element between two
+        sections (a breaker line) count on its bus2 side. Scales with the square of the voltage."""
+        dss = self.dss
+        out = np.zeros((self.n_sections, 3))
+        angle = {1: 0.0, 2: -2 * math.pi / 3, 3: 2 * math.pi / 3}
+        elements = [f"line.{n}" for n in dss.Lines.AllNames()] + [f"capacitor.{n}" for n in dss.Capacitors.AllNames()]
+        for element in elements:
+            dss.Circuit.SetActiveElement(element)
+            if not dss.CktElement.Enabled() or any(dss.CktElement.IsOpen(t + 1, 0)
+                                                   for t in range(dss.CktElement.NumTerminals())):
+                continue
+            buses = [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
+            section = self.section_of.get(buses[-1], -1)
+            if section < 0:
+                continue
+            nodes = np.asarray(dss.CktElement.NodeOrder())
+            y = np.asarray(dss.CktElement.YPrim())
+            y = (y[0::2] + 1j * y[1::2]).reshape(len(nodes), len(nodes))
+            kv = np.repeat([self._kv_base(b) for b in buses], len(nodes) // len(buses))
+            v = np.array([kv[k] * np.exp(1j * angle[n]) if 1 <= n <= 3 else 0.0 for k, n in enumerate(nodes)])
+            s = v * np.conj(y @ v) * 1000.0  # kVA per conductor (kV^2 x S = MVA)
+            for n, q in zip(nodes, -s.imag):
+                if 1 <= n <= 3:
+                    out[section, n - 1] += q
+        return out
+
+    def _kv_base(self, bus: str) -> float:
+        self.dss.Circuit.SetActiveBus(bus)
+        return self.dss.Bus.kVBase()
+
     def element_buses(self, element: str) -> list[str]:
         """The buses of an element's terminals (lower case, no node suffixes)."""
         self.dss.Circuit.SetActiveElement(element)

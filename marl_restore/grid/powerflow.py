@@ -89,6 +89,29 @@ class PowerFlow:
         return out
 
 
+    def section_phase_power(self, state) -> np.ndarray:
+        """Complex power (kW + j kvar) flowing into each section per phase (columns: phases 1-3) from
+        outside it (breakers, ties, DER units) in a fresh solve of ``state``: what the section's loads,
+        shunts and losses take on each phase, seen at its boundary. Shape (n_sections, 3)."""
+        self._solve(tuple(int(s) for s in state))
+        dss = self.dss
+        out = np.zeros((self.n_sections, 3), dtype=complex)
+        boundary = [*self._breaker_elements, *(e.lower() for e in self.spec.ties),
+                    *(f"line.{d.name}_gfm" for d in self.spec.ders if d.mode == "grid_forming"),
+                    *(f"generator.{d.name}" for d in self.spec.ders)]
+        for element in boundary:
+            dss.Circuit.SetActiveElement(element)
+            buses = [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
+            nodes = np.asarray(dss.CktElement.NodeOrder()).reshape(len(buses), -1)
+            powers = np.asarray(dss.CktElement.Powers())
+            flows = (powers[0::2] + 1j * powers[1::2]).reshape(len(buses), -1)
+            for bus, term_nodes, term_flows in zip(buses, nodes, flows):
+                section = self.section_of.get(bus)
+                for node, flow in zip(term_nodes, term_flows):
+                    if section is not None and 1 <= node <= 3:
+                        out[section, node - 1] -= flow  # Powers: into the element from its bus
+        return out
+
     def _switch(self, element: str, closed: bool) -> None:
         self.dss.Circuit.SetActiveElement(element)
         if closed:

@@ -1,0 +1,146 @@
+"""Proven optimum of a restoration case, checked in OpenDSS: exact enumeration of breaker states for
+small cases (``enumerate.py``), the bound MILP with its OpenDSS proof loop above
+``max_enumeration_states`` (``milp/``). Status ``optimal`` (proven within ``optimum.milp.gap``),
+``bounded`` (the budget ended first: ``upper_bound_weighted`` bounds every state) or ``infeasible``.
+
+Results are cached in the user cache (``cache.py``) so training runs compare against the same number
+without recomputing it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from ..config import Config, MILPConfig, merged
+from ..errors import ConfigError
+from ..grid import RestorationGrid
+from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, optimum_cache_dir, plain, read_entry,
+                    write_entry)
+from .enumerate import enumerate_optimum
+
+__all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
+           "optimum_from_config", "optimum_summary", "optimum_task", "read_entry", "resolve_method", "solve_optimum",
+           "write_entry"]
+
+METHODS = ("auto", "enumeration", "milp")
+
+
+def milp_options(milp: dict | None) -> dict:
+    """The MILP options (MILPConfig's fields, every one given: the defaults live in conf/config.yaml)."""
+    fields = {f.name: f.type for f in dataclasses.fields(MILPConfig)}
+    opts = dict(milp or {})
+    unknown, missing = set(opts) - set(fields), set(fields) - set(opts)
+    if unknown or missing:
+        key = sorted(unknown or missing)[0]
+        raise ConfigError(f"optimum.milp: {'unknown' if unknown else 'missing'} key '{key}' (keys: {sorted(fields)})")
+    for k, v in opts.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"optimum.milp.{k}: expected a number, got {v!r}")
+    return {k: (int(v) if fields[k] in (int, "int") else float(v)) for k, v in opts.items()}
+
+
+def resolve_method(grid: RestorationGrid, method: str, max_states: int) -> str:
+    if method not in METHODS:
+        raise ConfigError(f"optimum.method: '{method}' is not one of {list(METHODS)}")
+    if method == "auto":
+        return "enumeration" if 2 ** len(grid.breaker_names) <= max_states else "milp"
+    return method
+
+
+def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
+    """What results.json and the cache hold. An infeasible case restores nothing (0 weighted, 0 kW)."""
+    best, ok = found["best"], found["status"] != "infeasible"
+    weighted, kw, rated = (best.restored_weighted, best.restored_kw, best.restored_rated_kw) if ok else (0.0, 0.0, 0.0)
+    closed = [b for b, s in zip(grid.breaker_names, best.state) if s] if ok else []
+    return {
+        "feeder": grid.spec.name, "description": grid.spec.description, "coupling": grid.spec.coupling,
+        "der_rating": grid.spec.limits.der_rating, "method": found["method"], "status": found["status"],
+        "feasible": ok, "available_kw": grid.available_kw, "always_on_kw": grid.always_on_kw,
+        "controllable_kw": grid.controllable_kw, "controllable_weighted": grid.controllable_weighted,
+        "critical_kw": float(grid.load_rated_kw[grid.load_weight > 1].sum()),  # rated kW weighing above 1
+        "restored_weighted": weighted, "restored_kw": kw, "upper_bound_weighted": found["upper_bound_weighted"],
+        "optimum_weighted": weighted, "optimum_kw": kw, "optimum_rated_kw": rated,
+        "optimum_pct_of_generation": 100.0 * rated / grid.available_kw if grid.available_kw else 0.0,
+        "optimum_losses_kw": best.losses_kw if ok else 0.0, "optimum_state": list(best.state if ok else
+                                                                                  grid.post_outage_state),
+        "closed_breakers": closed, "optimum_v_min": best.v_min, "optimum_v_max": best.v_max,
+        "der_kw": dict(zip(grid.der_names, best.der_kw)), "der_phase_loading": dict(zip(grid.der_names,
+                                                                                         best.der_phase_loading)),
+        "states_checked": found.get("states_checked"), "states_feasible": found.get("states_feasible"),
+        "rounds": found.get("milp_rounds", 0), "milp_rounds": found.get("milp_rounds"),
+        "milp_cuts": found.get("cuts"), "milp_cuts_consistent": found.get("cuts_consistent"),
+        "milp_build_seconds": found.get("milp_build_seconds"),
+        "limits": dataclasses.asdict(grid.spec.limits),
+    }
+
+
+def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: bool = True,
+                  method: str = "auto", milp: dict | None = None) -> dict:
+    """The optimum summary for this grid's spec and scenario, from the cache when it was computed before.
+
+    ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
+    ``milp``: the MILP options (MILPConfig's fields; None: the conf/config.yaml defaults).
+    The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
+    """
+    method = resolve_method(grid, method, max_states)
+    opts = milp_options(milp if milp is not None else default_milp_options())
+    # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
+    key = cache_key(grid, method, opts if method == "milp" else {})
+    path = entry_path(grid, method, key)
+    entry = read_entry(path, key) if use_cache else None
+    if entry is not None:
+        return {**entry, "cached": True}
+    start = time.perf_counter()
+    if method == "enumeration":
+        found = enumerate_optimum(grid, max_states)
+    else:
+        from .milp import solve_milp
+
+        found = solve_milp(grid, **opts)
+    summary = optimum_summary(grid, found)
+    _recheck(grid, summary)
+    summary["seconds"] = time.perf_counter() - start
+    summary["cache_key"] = key
+    if use_cache:
+        write_entry(path, summary)
+    summary["cached"] = False
+    return summary
+
+
+def _recheck(grid: RestorationGrid, summary: dict) -> None:
+    """The answer on a fresh solve (no cache) before it is trusted."""
+    if not summary["feasible"]:
+        return
+    check = grid.evaluate_fresh(summary["optimum_state"])
+    if not check.feasible or abs(check.restored_weighted - summary["optimum_weighted"]) > 1e-6:
+        raise RuntimeError(f"optimum of {grid.spec.name} failed its OpenDSS re-check: {check.violations}")
+
+
+def default_milp_options() -> dict:
+    """conf/config.yaml's optimum.milp section (the one place its defaults are written)."""
+    import yaml
+    from importlib import resources
+
+    text = resources.files("marl_restore.conf").joinpath("config.yaml").read_text()
+    return dataclasses.asdict(merged(MILPConfig, "optimum.milp.", yaml.safe_load(text)["optimum"]["milp"]))
+
+
+def optimum_from_config(grid: RestorationGrid, cfg: Config) -> dict:
+    """The optimum with the ``optimum`` config section's method and MILP options."""
+    opt = cfg.optimum
+    return solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.method, dataclasses.asdict(opt.milp))
+
+
+def optimum_task(cfg: Config) -> dict:
+    grid = RestorationGrid.from_config(cfg)
+    summary = plain(optimum_from_config(grid, cfg))
+    s = summary
+    bound = f", bound {s['upper_bound_weighted']:.1f}" if s["method"] == "milp" else ""
+    rounds = f", {s['milp_rounds']} MILP round(s)" if s.get("milp_rounds") else ""
+    print(f"{grid.spec.name} ({grid.spec.coupling}, {s['der_rating']}) {s['status']} by {s['method']}: "
+          f"{s['restored_weighted']:.1f} weighted of {s['controllable_weighted']:.1f} | {s['optimum_rated_kw']:.1f} kW "
+          f"rated ({s['restored_kw']:.1f} kW served of {s['available_kw']:.0f} kW DER; {s['critical_kw']:.0f} kW "
+          f"critical){bound}{rounds}, closed: {', '.join(s['closed_breakers']) or 'none'}"
+          f"{' (from the cache)' if s['cached'] else ''}")
+    return {"task": "optimum", **summary}

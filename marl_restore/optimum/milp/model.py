@@ -1,0 +1,156 @@
+"""The bound MILP of one island (HiGHS): which breaker sections to energize, the most weighted load.
+
+Columns: a binary per controllable section (its breaker closed), each DER's kW and kvar, the reference
+unit's per-phase kW and kvar. Rows: the breaker tree (a section only with its parent), per-phase power
+balance with losses >= 0 and shunts at their largest injection, the engine's kW sharing, DER kW caps
+and apparent-power polygons (per phase or total). Every row is a relaxation of the OpenDSS problem
+(docs/optimum.md); cuts from OpenDSS checks are added with :meth:`IslandModel.add_cut`. Built once
+per feeder: :meth:`IslandModel.set_scenario` changes only coefficients, bounds and costs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import highspy
+import numpy as np
+
+from .network import Network, ScenarioData
+
+POLYGON_SIDES = 16  # outer polygon of an apparent-power disc: each side is a valid inequality
+INF = highspy.kHighsInf
+
+
+class IslandModel:
+    def __init__(self, net: Network, index: int, data: ScenarioData, gap: float):
+        self.net, self.island, self.index = net, net.islands[index], index
+        self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        self.h.setOptionValue("mip_rel_gap", gap)
+        self.h.changeObjectiveSense(highspy.ObjSense.kMaximize)
+        self.e = {s: self._col(0.0, 1.0, integer=True) for s in self.island.sections}
+        self._der_columns()
+        self._tree_rows()
+        self._balance_rows()
+        self._der_rows()
+        self.cuts: list[tuple[dict[int, float], float]] = []  # (section -> coefficient, lower bound)
+        self.set_scenario(data)
+
+    # ------------------------------------------------------------------ building
+    def _col(self, lo: float, hi: float, integer: bool = False) -> int:
+        self.h.addVar(lo, hi)
+        col = self.h.getNumCol() - 1
+        if integer:
+            self.h.changeColIntegrality(col, highspy.HighsVarType.kInteger)
+        return col
+
+    def _row(self, terms: dict[int, float], lo: float, hi: float) -> int:
+        idx = np.array(list(terms), dtype=np.int32)
+        self.h.addRow(lo, hi, len(idx), idx, np.array([terms[i] for i in idx], dtype=float))
+        return self.h.getNumRow() - 1
+
+    def _der_columns(self) -> None:
+        grid, isl = self.net.grid, self.island
+        self.p = {i: self._col(0.0, INF) for i in isl.ders}
+        self.q = {i: self._col(-INF, INF) for i in isl.ders}
+        nodes = grid.der_nodes[isl.reference]
+        self.ref_p = {ph: self._col(-INF, INF) for ph in nodes}
+        self.ref_q = {ph: self._col(-INF, INF) for ph in nodes}
+        self._row({self.p[isl.reference]: 1.0, **{c: -1.0 for c in self.ref_p.values()}}, 0.0, 0.0)
+        self._row({self.q[isl.reference]: 1.0, **{c: -1.0 for c in self.ref_q.values()}}, 0.0, 0.0)
+
+    def _tree_rows(self) -> None:
+        for s in self.island.sections:
+            parent = self.island.parent[s]
+            if parent in self.e:
+                self._row({self.e[s]: 1.0, self.e[parent]: -1.0}, -INF, 0.0)
+
+    def _injection(self, phase: int, kind: str) -> dict[int, float]:
+        """Columns injecting on ``phase``: the reference's own phase column, a PQ unit's even share."""
+        grid, isl = self.net.grid, self.island
+        ref = self.ref_p if kind == "p" else self.ref_q
+        total = self.p if kind == "p" else self.q
+        terms = {ref[phase]: 1.0} if phase in ref else {}
+        for i in isl.ders:
+            if i != isl.reference and phase in grid.der_nodes[i]:
+                terms[total[i]] = 1.0 / len(grid.der_nodes[i])
+        return terms
+
+    def _balance_rows(self) -> None:
+        """Per phase: injection - sum(demand_s e_s) >= core demand (losses >= 0); coefficients per scenario."""
+        self.balance = {}
+        for kind in ("p", "q"):
+            for phase in (1, 2, 3):
+                self.balance[kind, phase] = self._row(self._injection(phase, kind), -INF, INF)
+
+    def _der_rows(self) -> None:
+        """kW sharing of the engine (each unit its kW-rating share of the island's output, set per
+        scenario) and apparent-power polygons (radius per scenario: the rows are normalised to 1)."""
+        grid, isl = self.net.grid, self.island
+        self.share_rows = {i: (self._row({self.p[i]: 1.0}, 0.0, 0.0), self._row({self.q[i]: 1.0}, 0.0, 0.0))
+                           for i in isl.ders if i != isl.reference}
+        self.polygons: dict[int, list[tuple[int, list[int]]]] = {}  # DER -> (row, its columns)
+        angles = [2 * math.pi * k / POLYGON_SIDES for k in range(POLYGON_SIDES)]
+        for i in isl.ders:
+            if grid.spec.limits.der_rating == "per_phase":
+                pairs = ([(self.ref_p[ph], self.ref_q[ph]) for ph in self.ref_p] if i == isl.reference
+                         else [(self.p[i], self.q[i])])
+            else:
+                pairs = [(self.p[i], self.q[i])]
+            self.polygons[i] = [(self._row({cp: math.cos(a), cq: math.sin(a)}, -INF, INF), [cp, cq])
+                                for cp, cq in pairs for a in angles]
+
+    # ------------------------------------------------------------------ per scenario
+    def set_scenario(self, data: ScenarioData) -> None:
+        """Costs, demand coefficients, DER limits and out-of-service sections of ``data``."""
+        h, isl, grid = self.h, self.island, self.net.grid
+        self.data = data
+        for s, c in self.e.items():
+            h.changeColCost(c, float(data.weight[s]))
+            h.changeColBounds(c, 0.0, 0.0 if s in data.forbidden else 1.0)
+        for (kind, phase), row in self.balance.items():
+            demand = data.demand_p if kind == "p" else data.demand_q
+            for s, c in self.e.items():
+                h.changeCoeff(row, c, -float(demand[s, phase - 1]))
+            h.changeRowBounds(row, float(sum(demand[s, phase - 1] for s in isl.core)), INF)
+        for i in isl.ders:
+            h.changeColBounds(self.p[i], 0.0, float(data.der_kw[i]))
+        caps = grid.der_kw_cap[isl.ders]
+        shares = caps / caps.sum() if caps.sum() > 0 else np.full(len(isl.ders), 1.0 / len(isl.ders))
+        share_of = dict(zip(isl.ders, shares.tolist()))
+        for i, rows in self.share_rows.items():  # x_i - share_i x sum_j x_j = 0, for kW and kvar
+            for row, cols in zip(rows, (self.p, self.q)):
+                for j in isl.ders:
+                    h.changeCoeff(row, cols[j], (1.0 if j == i else 0.0) - share_of[i])
+        per_phase = grid.spec.limits.der_rating == "per_phase"
+        for i, rows in self.polygons.items():
+            pq_unit = i != isl.reference
+            radius = data.der_phase_kva[i] * (len(grid.der_nodes[i]) if pq_unit else 1) if per_phase \
+                else data.der_kva[i]
+            for row, _ in rows:
+                h.changeRowBounds(row, -INF, float(radius))
+
+    # ------------------------------------------------------------------ solve and cuts
+    def solve(self, time_limit: float) -> tuple[set[int], float, float] | None:
+        """(energized controllable sections, objective, dual bound), or None when infeasible."""
+        self.h.setOptionValue("time_limit", max(float(time_limit), 0.01))
+        self.h.run()
+        status = self.h.getModelStatus()
+        if status == highspy.HighsModelStatus.kInfeasible:
+            return None
+        info = self.h.getInfo()
+        if info.primal_solution_status != 2:
+            raise RuntimeError(f"HiGHS stopped without a solution: {self.h.modelStatusToString(status)}")
+        col = np.asarray(self.h.getSolution().col_value)
+        on = {s for s, c in self.e.items() if col[c] > 0.5}
+        value = float(sum(self.data.weight[s] for s in on))
+        return on, value, max(float(info.mip_dual_bound), value)
+
+    def add_cut(self, terms: dict[int, float], lower: float) -> None:
+        """sum(coef x e_s) >= lower over sections (cover and no-good cuts, solve.py)."""
+        self.cuts.append((terms, lower))
+        self._row({self.e[s]: v for s, v in terms.items()}, lower, INF)
+
+    def satisfies_cuts(self, on: set[int]) -> bool:
+        return all(sum(v for s, v in terms.items() if s in on) >= lower - 1e-9 for terms, lower in self.cuts)
+

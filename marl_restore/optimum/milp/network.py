@@ -1,0 +1,154 @@
+"""What the MILP needs from a restoration grid, read through its public methods only.
+
+Static (per feeder, built once): the islands the ties fix, each a tree of breaker sections hanging off
+its always-energized core; the per-phase split of each section's demand (measured at its boundary in
+one reference solve with every breaker closed); the reactive injection of each section's shunts.
+Per scenario (:meth:`Network.scenario`): demand lower bounds per section and phase, weights, DER
+limits and the sections behind breakers out of service.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from networkx.utils import UnionFind
+
+from ...grid import RestorationGrid
+
+
+class MILPModelError(ValueError):
+    """The case breaks an assumption of the MILP (a loop of breakers, a breaker joining two islands)."""
+
+
+@dataclass
+class Island:
+    """Sections fed by the DERs of one tie-connected group; the controllable ones form a tree."""
+
+    core: list[int]  # energized with every breaker open (they hold the DERs)
+    sections: list[int] = field(default_factory=list)  # behind breakers, parents before children
+    parent: dict[int, int] = field(default_factory=dict)  # section -> the section its breaker joins
+    breaker: dict[int, int] = field(default_factory=dict)  # section -> its breaker
+    ders: list[int] = field(default_factory=list)
+    reference: int = -1  # the largest grid-forming DER: the engine's voltage reference
+
+    def children(self, s: int) -> list[int]:
+        return [t for t in self.sections if self.parent[t] == s]
+
+    def subtree(self, s: int) -> set[int]:
+        out, frontier = {s}, [s]
+        while frontier:
+            frontier = [t for u in frontier for t in self.children(u)]
+            out.update(frontier)
+        return out
+
+
+@dataclass
+class ScenarioData:
+    """Per-scenario numbers of the model (arrays indexed by section, phase column 0-2, or DER)."""
+
+    demand_p: np.ndarray  # kW lower bound per section and phase
+    demand_q: np.ndarray  # kvar lower bound (loads less the most the shunts can inject)
+    weight: np.ndarray  # weighted rated kW of each section's controllable loads
+    core_weighted: float  # weighted rated kW of the always-on loads
+    der_kw: np.ndarray  # kW cap with the engine's tolerance
+    der_phase_kva: np.ndarray  # per-phase apparent-power bound (per_phase rating)
+    der_kva: np.ndarray  # three-phase apparent-power bound (total rating)
+    forbidden: set[int]  # sections behind a breaker that may not close
+
+
+@dataclass
+class Network:
+    grid: RestorationGrid
+    islands: list[Island]
+    island_of: dict[int, int]  # section -> island
+    split: np.ndarray  # (n_sections, 3) share of a section's demand on each phase (rows sum to 1 or 0)
+    shunt_kvar: np.ndarray  # (n_sections, 3) shunt injection at nominal voltage
+
+    def scenario(self) -> ScenarioData:
+        """The grid's active scenario in the model's terms (every bound a relaxation, docs/optimum.md)."""
+        grid, lim = self.grid, self.grid.spec.limits
+        v_lo, v_hi = lim.voltage_pu
+        # constant-power loads draw their rating in the band; voltage-dependent ones at least this share
+        factor = 1.0 if grid.spec.load_model == "constant_power" else min(1.0, v_lo) ** 2
+        n = grid.n_sections
+        kw = np.bincount(grid.load_section, grid.load_rated_kw, minlength=n) * factor
+        kvar = np.bincount(grid.load_section, grid.load_rated_kvar, minlength=n) * factor
+        controllable = ~grid.load_always_on
+        weighted = grid.load_rated_kw * grid.load_weight
+        tol = 1.0 + lim.der_tolerance
+        phases = np.array([len(p) for p in grid.der_nodes])
+        forbidden = {grid.breaker_sections[b][1] for b in grid.forbidden}
+        return ScenarioData(
+            demand_p=kw[:, None] * self.split, demand_q=kvar[:, None] * self.split - self.shunt_kvar * v_hi ** 2,
+            weight=np.bincount(grid.load_section[controllable], weighted[controllable], minlength=n),
+            core_weighted=float(weighted[~controllable].sum()), der_kw=np.asarray(grid.der_kw_cap) * tol,
+            der_phase_kva=grid.der_kva_cap / phases * v_hi * tol, der_kva=grid.der_kva_cap * tol,
+            forbidden=forbidden)
+
+
+def _islands(grid: RestorationGrid) -> list[Island]:
+    """Tie-connected groups holding a grid-forming DER, and the breaker tree hanging off each."""
+    uf = UnionFind(range(grid.n_sections))
+    for a, b in grid.tie_sections:
+        uf.union(a, b)
+    roots: dict = {}
+    for i, (s, gfm) in enumerate(zip(grid.der_section, grid.der_grid_forming)):
+        if gfm:
+            roots.setdefault(uf[s], len(roots))
+    islands = [Island(core=sorted(s for s in range(grid.n_sections) if uf[s] == r)) for r in roots]
+    owner = {s: k for k, isl in enumerate(islands) for s in isl.core}
+    adjacency: dict[int, list[tuple[int, int]]] = {}
+    for b, (u, v) in enumerate(grid.breaker_sections):
+        adjacency.setdefault(u, []).append((b, v))
+        adjacency.setdefault(v, []).append((b, u))
+    frontier, seen = sorted(owner), set()
+    while frontier:
+        nxt = []
+        for s in frontier:
+            for b, t in adjacency.get(s, []):
+                if b in seen:
+                    continue
+                seen.add(b)
+                if t in owner:
+                    raise MILPModelError(f"breaker '{grid.breaker_names[b]}' closes a loop or joins two islands; "
+                                         "the MILP needs a radial breaker tree per island")
+                island = islands[owner[s]]
+                owner[t] = owner[s]
+                island.sections.append(t)
+                island.parent[t], island.breaker[t] = s, b
+                nxt.append(t)
+        frontier = nxt
+    return _with_ders(grid, islands, owner)
+
+
+def _with_ders(grid: RestorationGrid, islands: list[Island], owner: dict[int, int]) -> list[Island]:
+    for i, s in enumerate(grid.der_section):
+        if s not in owner:
+            continue
+        island = islands[owner[s]]
+        if s not in island.core:
+            raise MILPModelError(f"DER '{grid.der_names[i]}' sits behind a breaker; the MILP needs every DER "
+                                 "on a microgrid core")
+        island.ders.append(i)
+    for island in islands:
+        gfm = [i for i in island.ders if grid.der_grid_forming[i]]
+        island.reference = max(gfm, key=lambda i: (grid.der_kva_cap[i], -i))  # as the engine picks it
+    return islands
+
+
+def _phase_split(grid: RestorationGrid) -> np.ndarray:
+    """Each section's share of its active power on each phase, from one solve with every breaker closed."""
+    flows = grid.section_phase_power((1,) * len(grid.breaker_names)).real.clip(min=0.0)
+    total = flows.sum(axis=1, keepdims=True)
+    return np.divide(flows, total, out=np.zeros_like(flows), where=total > 1e-9)
+
+
+def read_network(grid: RestorationGrid) -> Network:
+    """The static part of the model (one reference solve), then the grid is back at post-outage."""
+    islands = _islands(grid)
+    island_of = {s: k for k, isl in enumerate(islands) for s in [*isl.core, *isl.sections]}
+    split = _phase_split(grid)
+    shunt = grid.section_shunt_kvar()
+    grid.reset()
+    return Network(grid, islands, island_of, split, shunt)

@@ -1,0 +1,168 @@
+"""The proof loop: bound MILP per island, OpenDSS check of its candidate, cuts; an answer search beside.
+
+Per island (islands fixed by the ties are electrically independent): solve the island's MILP; check
+its candidate (that island's breakers closed, every other breaker open) in OpenDSS; if it fails, add
+a cut (a cover cut where every violated limit is monotone in added load, a no-good cut on the exact
+island state otherwise, docs/optimum.md) and repair the candidate into the best OpenDSS-feasible
+state the answer search finds. An island is proven when its bound minus its answer is within ``gap``
+of its bound. The bound is the MILP's dual bound: valid for OpenDSS as long as every row is a
+relaxation and every cut removes only infeasible states.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ...grid import RestorationGrid
+from .model import IslandModel
+from .network import Island, Network, read_network
+
+MONOTONE_DER = ("der_kw:", "der_kva:", "der_phase:")  # more load never lowers a DER's output
+THERMAL = ("line_rating", "transformer_rating")
+
+
+def island_state(net: Network, k: int, on: set[int]) -> tuple[int, ...]:
+    """The breaker state closing island ``k``'s breakers in front of ``on``, every other breaker open."""
+    closed = {net.islands[k].breaker[s] for s in on}
+    return tuple(int(b in closed) for b in range(len(net.grid.breaker_names)))
+
+
+def leaves(island: Island, on: set[int]) -> set[int]:
+    """Sections of ``on`` with no child in ``on``: all of them on is the same as all of ``on`` on."""
+    return {s for s in on if not set(island.children(s)) & on}
+
+
+def cover(island: Island, on: set[int]) -> tuple[dict[int, float], float]:
+    """Not every leaf of ``on`` together: sum(e_s) <= |L| - 1, written as sum(-e_s) >= 1 - |L|."""
+    tips = leaves(island, on)
+    return {s: -1.0 for s in tips}, 1.0 - len(tips)
+
+
+def no_good(island: Island, on: set[int]) -> tuple[dict[int, float], float]:
+    """Not exactly this island state: at least one section differs."""
+    return {s: (-1.0 if s in on else 1.0) for s in island.sections}, 1.0 - len(on)
+
+
+def cuts_for(net: Network, k: int, on: set[int], violations: list[dict]) -> tuple[list, str]:
+    """The cuts a failed island state earns, and their kind (cover or no_good)."""
+    island, grid = net.islands[k], net.grid
+    behind = {e.lower(): far for e, (_, far) in zip(grid.breaker_elements, grid.breaker_sections)}
+    covers, other = [], False
+    for v in violations:
+        limit, element = v["limit"], (v["element"] or "").lower()
+        if limit.startswith(MONOTONE_DER):
+            covers.append(cover(island, on))
+        elif limit in THERMAL and (behind.get(element) in on or v["section"] in on):
+            # radial: the element feeds only its own subtree, whose demand more load only raises
+            top = behind.get(element, v["section"])
+            covers.append(cover(island, on & island.subtree(top)))
+        elif limit in THERMAL and len(island.ders) == 1 and on:
+            covers.append(cover(island, on))  # a core element fed from one DER
+        else:
+            other = True
+    covers = [c for c in covers if c[0]]
+    if covers:
+        return list({tuple(sorted(t.items())): (t, lo) for t, lo in covers}.values()), "cover"
+    return ([no_good(island, on)] if other or not on else []), "no_good"
+
+
+class AnswerSearch:
+    """Best OpenDSS-feasible state per island, kept apart from the bound: greedy repair of a failed
+    candidate (drop its cheapest leaf until it passes), then greedy growth (add the heaviest section
+    that keeps it feasible until none does)."""
+
+    def __init__(self, net: Network, model: IslandModel, k: int):
+        self.net, self.model, self.k, self.island = net, model, k, net.islands[k]
+        self.best: set[int] = set()
+        self.value = 0.0
+
+    def feasible(self, on: set[int]) -> bool:
+        return self.net.grid.is_feasible(island_state(self.net, self.k, on))
+
+    def weight(self, on: set[int]) -> float:
+        return float(sum(self.model.data.weight[s] for s in on))
+
+    def offer(self, on: set[int]) -> None:
+        """A feasible state: kept when it beats the best."""
+        if self.weight(on) > self.value + 1e-9:
+            self.best, self.value = set(on), self.weight(on)
+
+    def repair(self, on: set[int]) -> None:
+        on = set(on)
+        w = self.model.data.weight
+        while on and not self.feasible(on):
+            on.remove(min(leaves(self.island, on), key=lambda s: (w[s], s)))
+        self.offer(self.grow(on))
+
+    def grow(self, on: set[int]) -> set[int]:
+        isl, data = self.island, self.model.data
+        while True:
+            options = sorted((s for s in isl.sections if s not in on and s not in data.forbidden
+                              and data.weight[s] > 0 and (isl.parent[s] in on or isl.parent[s] in isl.core)),
+                             key=lambda s: (-data.weight[s], s))
+            added = next((s for s in options if self.feasible(on | {s})), None)
+            if added is None:
+                return on
+            on = on | {added}
+
+
+def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadline: float) -> dict | None:
+    """One MILP solve and check of island ``k``; None when its model is infeasible."""
+    found = model.solve(deadline - time.perf_counter())
+    if found is None:
+        return None
+    on, value, bound = found
+    if search.feasible(on):
+        search.offer(on)
+        return {"bound": bound, "cut": None}
+    violations = net.grid.explain(island_state(net, k, on))
+    cuts, kind = cuts_for(net, k, on, violations)
+    for terms, lower in cuts:
+        model.add_cut(terms, lower)
+    search.repair(on)
+    return {"bound": bound, "cut": kind if cuts else None}
+
+
+def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 900.0, max_rounds: int = 1000,
+               net: Network | None = None, models: list[IslandModel] | None = None) -> dict:
+    """The best OpenDSS-feasible state found and the MILP's bound on every state's weighted load.
+
+    ``net``/``models``: built once per feeder and reused across scenarios (``set_scenario`` on each).
+    """
+    start = time.perf_counter()
+    deadline = start + time_limit
+    net = net or read_network(grid)
+    data = net.scenario()
+    if models is None:
+        models = [IslandModel(net, k, data, gap / 2) for k in range(len(net.islands))]
+    else:
+        for m in models:
+            m.set_scenario(data)
+    build = time.perf_counter() - start
+    post = grid.evaluate(grid.post_outage_state)
+    if not post.feasible:  # the cores alone fail: every state holds them (docs/optimum.md)
+        return _result(grid, net, "infeasible", post, 0.0, 0, build, start, {})
+    searches = [AnswerSearch(net, m, k) for k, m in enumerate(models)]
+    bounds = {k: float("inf") for k in range(len(models))}
+    cuts, rounds, open_ = {"cover": 0, "no_good": 0}, 0, set(range(len(models)))
+    while open_ and rounds < max_rounds and time.perf_counter() < deadline:
+        rounds += 1
+        for k in sorted(open_):
+            out = _round(net, k, models[k], searches[k], deadline)
+            bounds[k] = searches[k].value if out is None else min(bounds[k], out["bound"])
+            if out is not None and out["cut"]:
+                cuts[out["cut"]] += 1
+            if bounds[k] - searches[k].value <= gap * max(bounds[k], 1e-9):
+                open_.discard(k)
+    state = tuple(max(island_state(net, s.k, s.best)[b] for s in searches) for b in range(len(grid.breaker_names)))
+    best = grid.evaluate_fresh(state)
+    consistent = all(m.satisfies_cuts(s.best) for m, s in zip(models, searches))
+    bound = data.core_weighted + sum(bounds.values())
+    status = "optimal" if not open_ and consistent else "bounded"
+    extra = {"cuts": cuts, "cuts_consistent": consistent, "islands": len(models)}
+    return _result(grid, net, status, best, bound, rounds, build, start, extra)
+
+
+def _result(grid, net, status, best, bound, rounds, build, start, extra) -> dict:
+    return {"method": "milp", "status": status, "best": best, "upper_bound_weighted": float(bound),
+            "milp_rounds": rounds, "milp_build_seconds": build, "seconds": time.perf_counter() - start, **extra}

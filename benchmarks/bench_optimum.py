@@ -20,7 +20,7 @@ def bench(name: str, coupling: str, method: str) -> dict:
     return {"case": name, "mode": coupling, "method": s["method"], "ctrl_kw": s["controllable_kw"],
             "der_kw": s["available_kw"], "opt_kw": s["optimum_rated_kw"], "pct": s["optimum_pct_of_generation"],
             "bound": s["upper_bound_weighted"], "gap_pct": 100 * (s["upper_bound_weighted"] - s["optimum_weighted"])
-            / max(s["upper_bound_weighted"], 1e-9), "rounds": s["milp_rounds"] or 0,
+            / max(s["upper_bound_weighted"], 1e-9), "rounds": s["rounds"], "status": s["status"],
             "solve_s": s["milp_solve_seconds"] or 0.0, "verify_s": s["verify_seconds"] or 0.0,
             "total_s": build + s["seconds"]}
 
@@ -31,7 +31,7 @@ def main() -> None:
     parser.add_argument("--method", default="auto")
     args = parser.parse_args()
     rows = [bench(c, m, args.method) for c in args.cases for m in ("networked", "isolated")]
-    head = ("case", "mode", "method", "ctrl_kw", "der_kw", "opt_kw", "pct", "bound", "gap_pct", "rounds",
+    head = ("case", "mode", "method", "ctrl_kw", "der_kw", "opt_kw", "pct", "bound", "gap_pct", "status", "rounds",
             "solve_s", "verify_s", "total_s")
     print(" ".join(f"{h:>11}" for h in head))
     for r in rows:

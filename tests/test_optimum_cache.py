@@ -33,13 +33,13 @@ def copy_13bus(tmp_path):
 def test_same_inputs_hit_and_a_milp_option_misses(cache):
     grid = RestorationGrid("ieee13")
     first = solve_optimum(grid, method="milp")
-    again = solve_optimum(RestorationGrid("ieee13"), method="milp", milp={"time_limit": 60})  # = the default
+    again = solve_optimum(RestorationGrid("ieee13"), method="milp", milp={"time_limit": 900})  # = the default
     assert not first["cached"] and again["cached"] and again["cache_key"] == first["cache_key"]
     assert again["optimum_state"] == first["optimum_state"]
-    other = solve_optimum(grid, method="milp", milp={"max_nodes": 50})
+    other = solve_optimum(grid, method="milp", milp={"max_rounds": 50})
     assert not other["cached"] and other["cache_key"] != first["cache_key"]
     # enumeration is exact: MILP options do not split its entry
-    assert not solve_optimum(grid, method="enumeration", milp={"max_nodes": 50})["cached"]
+    assert not solve_optimum(grid, method="enumeration", milp={"max_rounds": 50})["cached"]
     assert solve_optimum(grid, method="enumeration")["cached"]
     assert len(list(cache.glob("*.json"))) == 3
 

@@ -27,13 +27,12 @@ METHODS = ("auto", "enumeration", "milp")
 
 
 def milp_options(milp: dict | None) -> dict:
-    """The MILP options (MILPConfig's fields, every one given: the defaults live in conf/config.yaml)."""
+    """conf/config.yaml's optimum.milp section updated with ``milp`` (keys of MILPConfig)."""
     fields = {f.name: f.type for f in dataclasses.fields(MILPConfig)}
-    opts = dict(milp or {})
-    unknown, missing = set(opts) - set(fields), set(fields) - set(opts)
-    if unknown or missing:
-        key = sorted(unknown or missing)[0]
-        raise ConfigError(f"optimum.milp: {'unknown' if unknown else 'missing'} key '{key}' (keys: {sorted(fields)})")
+    unknown = set(milp or {}) - set(fields)
+    if unknown:
+        raise ConfigError(f"optimum.milp: unknown key '{sorted(unknown)[0]}' (keys: {sorted(fields)})")
+    opts = {**default_milp_options(), **(milp or {})}
     for k, v in opts.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ConfigError(f"optimum.milp.{k}: expected a number, got {v!r}")
@@ -70,7 +69,8 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
         "states_checked": found.get("states_checked"), "states_feasible": found.get("states_feasible"),
         "rounds": found.get("milp_rounds", 0), "milp_rounds": found.get("milp_rounds"),
         "milp_cuts": found.get("cuts"), "milp_cuts_consistent": found.get("cuts_consistent"),
-        "milp_build_seconds": found.get("milp_build_seconds"),
+        "milp_build_seconds": found.get("milp_build_seconds"), "milp_solve_seconds": found.get("milp_solve_seconds"),
+        "verify_seconds": found.get("verify_seconds"),
         "limits": dataclasses.asdict(grid.spec.limits),
     }
 
@@ -80,11 +80,11 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     """The optimum summary for this grid's spec and scenario, from the cache when it was computed before.
 
     ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
-    ``milp``: the MILP options (MILPConfig's fields; None: the conf/config.yaml defaults).
+    ``milp``: MILP options over the conf/config.yaml defaults (MILPConfig's fields).
     The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
     """
     method = resolve_method(grid, method, max_states)
-    opts = milp_options(milp if milp is not None else default_milp_options())
+    opts = milp_options(milp)
     # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
     key = cache_key(grid, method, opts if method == "milp" else {})
     path = entry_path(grid, method, key)
@@ -98,7 +98,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
         from .milp import solve_milp
 
         found = solve_milp(grid, **opts)
-    summary = optimum_summary(grid, found)
+    summary = plain(optimum_summary(grid, found))
     _recheck(grid, summary)
     summary["seconds"] = time.perf_counter() - start
     summary["cache_key"] = key

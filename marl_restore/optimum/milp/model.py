@@ -11,6 +11,7 @@ per feeder: :meth:`IslandModel.set_scenario` changes only coefficients, bounds a
 from __future__ import annotations
 
 import math
+import time
 
 import highspy
 import numpy as np
@@ -34,6 +35,7 @@ class IslandModel:
         self._balance_rows()
         self._der_rows()
         self.cuts: list[tuple[dict[int, float], float]] = []  # (section -> coefficient, lower bound)
+        self.solve_seconds = 0.0
         self.set_scenario(data)
 
     # ------------------------------------------------------------------ building
@@ -134,7 +136,9 @@ class IslandModel:
     def solve(self, time_limit: float) -> tuple[set[int], float, float] | None:
         """(energized controllable sections, objective, dual bound), or None when infeasible."""
         self.h.setOptionValue("time_limit", max(float(time_limit), 0.01))
+        start = time.perf_counter()
         self.h.run()
+        self.solve_seconds += time.perf_counter() - start
         status = self.h.getModelStatus()
         if status == highspy.HighsModelStatus.kInfeasible:
             return None

@@ -159,7 +159,9 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     consistent = all(m.satisfies_cuts(s.best) for m, s in zip(models, searches))
     bound = data.core_weighted + sum(bounds.values())
     status = "optimal" if not open_ and consistent else "bounded"
-    extra = {"cuts": cuts, "cuts_consistent": consistent, "islands": len(models)}
+    solve_seconds = sum(m.solve_seconds for m in models)
+    extra = {"cuts": cuts, "cuts_consistent": consistent, "islands": len(models), "milp_solve_seconds": solve_seconds,
+             "verify_seconds": time.perf_counter() - start - build - solve_seconds}
     return _result(grid, net, status, best, bound, rounds, build, start, extra)
 
 

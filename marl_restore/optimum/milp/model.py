@@ -107,6 +107,10 @@ class IslandModel:
         """Costs, demand coefficients, DER limits and out-of-service sections of ``data``."""
         h, isl, grid = self.h, self.island, self.net.grid
         self.data = data
+        if self.cuts:  # cuts hold for the scenario that earned them only
+            n, k = h.getNumRow(), len(self.cuts)
+            h.deleteRows(k, np.arange(n - k, n, dtype=np.int32))
+            self.cuts = []
         for s, c in self.e.items():
             h.changeColCost(c, float(data.weight[s]))
             h.changeColBounds(c, 0.0, 0.0 if s in data.forbidden else 1.0)

@@ -32,7 +32,8 @@ train:
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (most restored, no violation), not the last
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
-  checkpoint_every: 50
+  checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
+  resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)
   log_every: 25        # episodes per batched MLflow write
   torch_threads: 1
   solution_repeats: 5  # solution_seconds: median over this many timings of the decentralized sequence (fresh solves)

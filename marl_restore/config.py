@@ -120,6 +120,7 @@ class TrainConfig:
     keep_best: bool = MISSING
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
+    resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint
     log_every: int = number(ge=1)
     torch_threads: int = number(ge=1)
     solution_repeats: int = number(ge=1)

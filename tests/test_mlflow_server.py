@@ -101,8 +101,8 @@ def test_training_logs_run_metrics_and_artifacts_to_a_tracking_server(server, tm
     local = client.download_artifacts(run.info.run_id, "results.json", str(tmp_path / "download"))
     assert json.loads(open(local).read()) == results
     assert list((server.folder / "artifacts").rglob("results.json"))  # and stored where the server keeps artifacts
-    assert {"checkpoints/mg1.pt", "checkpoints/mg1_buffer", "checkpoints/trainer.pt"} <= {
-        a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")}  # tracking.log_checkpoints=true
+    assert {"checkpoints/episode_0000005/state.pt", "checkpoints/episode_0000005/manifest.json"} <= {
+        a.path for a in client.list_artifacts(run.info.run_id, "checkpoints/episode_0000005")}  # log_checkpoints
 
     (model,) = [m for m in client.search_logged_models([run.info.experiment_id]) if m.source_run_id == run.info.run_id]
     monkeypatch.chdir(tmp_path)

@@ -7,33 +7,36 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import random
+import hashlib
+import json
+import logging
 import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from ..config import Config
+from ..optimum import feeder_file_digests
 from ..grid.scenario import Scenario, draw_scenario
 from ..viz.figures import sequence_csv, sequence_plot, training_curve
 from ..results import write_results
 from ..policies import LearnedPolicy, execute
+from . import checkpoint as ckpt
+
+log = logging.getLogger(__name__)
 
 
-def save_checkpoint(directory: Path, agents, episode: int, selector) -> Path:
-    directory.mkdir(parents=True, exist_ok=True)
-    for agent in agents:
-        agent.save(directory / f"{agent.name}.pt")
-        agent.buffer.dumps(directory / f"{agent.name}_buffer")
-    torch.save({"episode": episode, "selector_rng": selector.generator.get_state(), "epsilon": selector.eps,
-                "torch_rng": torch.get_rng_state(), "numpy_rng": np.random.get_state(),
-                "python_rng": random.getstate()}, directory / "trainer.pt")
-    return directory
+def case_fingerprint(grid) -> str:
+    """SHA-256 of the parsed spec (not the path it came from) and the feeder files on disk: a checkpoint
+    resumes only on the case it was trained on."""
+    spec = dataclasses.asdict(grid.spec)
+    del spec["source"]
+    data = {"spec": spec, "feeder_files": feeder_file_digests(grid)}
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
 
 
 FINAL = ("restored_weighted", "restored_kw", "restored_rated_kw", "restored_pct_of_generation", "optimality_gap",
@@ -61,6 +64,8 @@ class RunBook:
         self.violations_train = self.frames = 0
         self.converged_at, self.best = None, None
         self.seconds = dict.fromkeys(("collect", "update", "check", "logging", "checkpoint"), 0.0)
+        self.prior_seconds, self.last_checkpoint, self.resumed_from = 0.0, None, None
+        self.fingerprint = case_fingerprint(grid)
         self.counts = self._counts()
         self.start_clock()
         self.validation = self._validation_scenarios()
@@ -91,7 +96,8 @@ class RunBook:
         return {k: r[k] for k in ("feeder", "coupling", "agents", "masked", "single_agent", "seed", "experiment",
                                   "available_kw", "status")} | {
             "observation": cfg.env.observation, "scenario": cfg.scenario.kind,
-            "der_rating": self.env.grid.spec.limits.der_rating, "weights": cfg.feeder.weights}
+            "der_rating": self.env.grid.spec.limits.der_rating, "weights": cfg.feeder.weights,
+            "run_dir": str(self.out.resolve())}  # where train.resume=runs:/RUN_ID finds the checkpoints
 
     def gap(self, weighted: float) -> float:
         best = self.optimum["optimum_weighted"]
@@ -167,14 +173,79 @@ class RunBook:
         self.env.observer.refresh()
         return float(np.mean(shares)), rejected
 
-    def checkpoint(self, episode: int | None = None) -> None:
-        save_checkpoint(self.out / "checkpoints", self.agents, episode or self.results["episodes"], self.selector)
+    def checkpoint(self, episode: int | None = None) -> Path:
+        """A resumable checkpoint of the run as it stands after ``episode`` (default: the last one done)."""
+        episode = self.results["episodes"] if episode is None else episode
+        env = self.env
+        state = {
+            "agents": {a.name: {"agent": a.state_dict(), "qnet": a.qnet.state_dict(), "buffer": a.buffer.state_dict()}
+                       for a in self.agents},
+            "selector": {"generator": self.selector.generator.get_state(), "eps": self.selector.eps},
+            "env": {"episode_index": env.episode_index, "rng": env._rng.get_state(), "t": env._t,
+                    "state": list(env._state), "violations": env._violations},
+            "rng": ckpt.rng_state(),
+            "book": {"history": self.history, "violations_train": self.violations_train, "frames": self.frames,
+                     "converged_at": self.converged_at, "seconds": self.seconds,
+                     "train_seconds": self.prior_seconds + time.perf_counter() - self.start,
+                     "best": None if self.best is None else {"score": list(self.best[0]), "episode": self.best[1],
+                                                             "weights": self.best[2]}},
+        }
+        meta = {"experiment": self.cfg.experiment_name, "seed": self.cfg.seed, "case": self.fingerprint,
+                "groups": [a.name for a in self.agents], "mlflow_run_id": self.results.get("mlflow_run_id"),
+                "tracking_uri": self.results.get("tracking_uri")}
+        self.last_checkpoint = ckpt.write(self.out / "checkpoints", episode, state,
+                                          OmegaConf.to_yaml(OmegaConf.structured(self.cfg)), meta)
+        return self.last_checkpoint
+
+    def restore(self, path: Path, manifest: dict, state: dict) -> None:
+        """Everything of a checkpoint but the global RNG states (:meth:`restore_rng`, just before the loop):
+        agents, buffers, selector, the env's episode state, the run's history and counters."""
+        where = f"train.resume: {path}"
+        if manifest.get("case") != self.fingerprint:
+            raise ckpt.CheckpointError(f"{where} was trained on another case (the feeder spec or its files differ "
+                                       f"from {self.env.grid.spec.source})")
+        if manifest.get("groups") != [a.name for a in self.agents]:
+            raise ckpt.CheckpointError(f"{where} holds agents {manifest.get('groups')}, this case has "
+                                       f"{[a.name for a in self.agents]}")
+        try:
+            for agent in self.agents:
+                saved = state["agents"][agent.name]
+                agent.load_state_dict(saved["agent"])
+                agent.qnet.load_state_dict(saved["qnet"])
+                agent.buffer.load_state_dict(saved["buffer"])
+            self.selector.generator.set_state(state["selector"]["generator"])
+            self.selector.eps = float(state["selector"]["eps"])
+            env, saved = self.env, state["env"]
+            env.episode_index = int(saved["episode_index"])
+            env._rng.set_state(saved["rng"])
+            if saved["t"]:  # the batch ended inside an episode (end_on_violation): continue it
+                env._state, env._t, env._violations = tuple(saved["state"]), int(saved["t"]), int(saved["violations"])
+                env._result = env.grid.evaluate(env._state)
+            book = state["book"]
+            self.history, self.violations_train, self.frames = list(book["history"]), int(book["violations_train"]), \
+                int(book["frames"])
+            self.converged_at, self.seconds = book["converged_at"], dict(book["seconds"])
+            self.prior_seconds = float(book["train_seconds"])
+            best = book["best"]
+            self.best = None if best is None else (tuple(best["score"]), int(best["episode"]), list(best["weights"]))
+            self.rng = state["rng"]
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ckpt.CheckpointError(f"{where} does not fit this run ({type(exc).__name__}: "
+                                       f"{str(exc).splitlines()[0][:160] if str(exc) else ''})") from None
+        self.results["episodes"] = int(manifest["episode"])
+        self.resumed_from = {"checkpoint": str(path), "episode": int(manifest["episode"])}
+        self.results["resumed_from"] = self.resumed_from
+        self.bar.reset(total=self.cfg.train.episodes)
+        self.bar.update(int(manifest["episode"]))
+
+    def restore_rng(self) -> None:
+        ckpt.set_rng_state(self.rng)
 
     def finish(self) -> dict:
         """Training done: the resumable checkpoint, the executed policy (the best-checked one when
         ``keep_best``), its decentralized evaluation with fresh OpenDSS solves, and the results."""
         self.bar.close()
-        train_seconds = time.perf_counter() - self.start
+        train_seconds = self.prior_seconds + time.perf_counter() - self.start
         self.checkpoint()
         if self.validation is None:
             final = execute(self.env, LearnedPolicy(self.agents), fresh=False)
@@ -211,9 +282,20 @@ class RunBook:
         self.results["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
         self.results["error"] = f"{type(exc).__name__}: {exc}"
         self.results["violations_train"] = self.violations_train
+        if self.last_checkpoint is not None:
+            self.results["checkpoint"] = str(self.last_checkpoint)
+            log.info("checkpoint of episode %d: %s (continue with train.resume=%s)", self.checkpoint_episode,
+                     self.last_checkpoint, self.out)
         write_results(self.results, self.out)
-        tracker.set_tags({"status": self.results["status"]})
+        tracker.set_tags({"status": self.results["status"]} | (
+            {"checkpoint_episode": self.checkpoint_episode} if self.last_checkpoint is not None else {}))
         tracker.artifact(self.out / "results.json")
+        if self.cfg.tracking.log_checkpoints and self.last_checkpoint is not None:
+            tracker.artifact(self.out / "checkpoints", "checkpoints")
+
+    @property
+    def checkpoint_episode(self) -> int | None:
+        return None if self.last_checkpoint is None else int(self.last_checkpoint.name.removeprefix(ckpt.PREFIX))
 
     def save(self, tracker) -> None:
         """results.json, the config, figures and the policy in the run directory and the MLflow run: the

@@ -87,19 +87,38 @@ def learn_from(batch, agents, tcfg: TrainConfig, penalty: float) -> dict[str, fl
 
 
 def train_task(cfg: Config) -> dict:
+    """Train (or, with ``train.resume``, continue a run from its newest good checkpoint), then evaluate.
+    A stop request ends the episode, writes a checkpoint and ends the run interrupted (MLflow KILLED)."""
+    from . import checkpoint as ckpt
+
+    resume = ckpt.resume_config(cfg) if cfg.train.resume else None
+    if resume is not None:
+        cfg, path, manifest = resume
+        state = ckpt.load_state(path)
     stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)
     env = make_env(cfg)
     optimum = optimum_from_config(env.grid, cfg)
-    agents, selector, collector = make_learner(env, cfg)
+    done = 0 if resume is None else int(manifest["episode"])
+    if resume is not None:  # the new collector's first reset redraws the episode the checkpoint stands in
+        env.episode_index = max(0, int(state["env"]["episode_index"]) - 1)
+    agents, selector, collector = make_learner(env, cfg, episodes=max(cfg.train.episodes - done, 1))
     book = RunBook(cfg, env, agents, selector, optimum, run_dir())
+    if resume is not None:
+        book.restore(path, manifest, state)
+        if state["env"]["t"]:  # mid-episode: the collector carries on from the restored env state
+            collector._carrier.update(env._observe(False))
+        log.info("resuming %s from %s (episode %d of %d)", cfg.experiment_name, path, done, cfg.train.episodes)
     with Tracker(cfg, experiment=env.grid.spec.name, run_name=cfg.experiment_name, tags=book.tags,
-                 directory=book.out) as tracker:
+                 directory=book.out, resume=None if resume is None else manifest) as tracker:
         book.results.update(mlflow_run_id=tracker.run_id, tracking_uri=tracker.uri)
+        if resume is not None:
+            book.restore_rng()  # last, so nothing of the set-up draws from them
         book.start_clock()
         try:
-            for episode, batch in enumerate(collector, start=1):
+            batches = enumerate(collector, start=done + 1) if done < cfg.train.episodes else ()
+            for episode, batch in batches:
                 book.lap("collect")
                 losses = learn_from(batch, agents, cfg.train, env.penalty)
                 book.lap("update")
@@ -108,7 +127,7 @@ def train_task(cfg: Config) -> dict:
                 if episode % cfg.train.log_every == 0:
                     tracker.flush()
                 book.lap("logging")
-                if cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0:
+                if stop.requested or (cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0):
                     book.checkpoint(episode)
                 book.lap("checkpoint")
                 stop.check()

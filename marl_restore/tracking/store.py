@@ -205,7 +205,10 @@ class Tracker:
     Everything logged is kept (``tags``, ``metrics``, ``artifacts``, the policy ``model``) with a
     :class:`Cursor` of what the store took; a failed delivery is retried later, never raised."""
 
-    def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str], directory: Path):
+    def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str], directory: Path,
+                 resume: dict | None = None):
+        """``resume``: a checkpoint's manifest; its MLflow run continues (back to RUNNING, tagged
+        ``resumed_from_episode``) when this store holds it, else a new run is tagged with it."""
         self.uri, self.timeout, self.retry_seconds = tracking_uri(cfg), cfg.tracking.timeout, cfg.tracking.retry_seconds
         self.experiment, self.run_name, self.directory = experiment, run_name, Path(directory)
         self.params = [Param(k, v) for k, v in training_params(cfg).items()]
@@ -215,13 +218,21 @@ class Tracker:
         self.model: list[tuple[Path, str | None]] = []
         self.status: str | None = None
         self.failures, self.retry_at, self.fallback = 0, 0.0, None
+        self.resumed = False
+        if resume is not None:
+            self.tags["resumed_from_episode"] = str(resume["episode"])
         try:
             with store_calls(self.timeout):
-                self.client, self.experiment_id, self.run_id = self._create_run(self.uri, self.tags)
+                if resume is not None and resume.get("mlflow_run_id"):
+                    self.client, self.experiment_id, self.run_id = self._continue_run(self.uri, resume)
+                else:
+                    self.client, self.experiment_id, self.run_id = self._create_run(self.uri, self.tags)
+        except ConfigError:
+            raise
         except Exception as exc:
             raise ConfigError(f"{uri_key(cfg)}: cannot create a run in the MLflow store {self.uri} "
                               f"({reason(exc)})") from None
-        self.cursor = Cursor(tags=set(self.tags))
+        self.cursor = Cursor(tags=set() if self.resumed else set(self.tags))  # a continued run gets its tags at the first flush
 
     def _create_run(self, uri: str, tags: dict[str, str]) -> tuple[MlflowClient, str, str]:
         with store_lock(uri):  # a new client of a fresh sqlite store creates its tables
@@ -238,6 +249,31 @@ class Tracker:
         for i in range(0, len(self.params), 100):
             client.log_batch(run_id, params=self.params[i:i + 100])
         return client, experiment_id, run_id
+
+    def _continue_run(self, uri: str, resume: dict) -> tuple[MlflowClient, str, str]:
+        """The checkpoint's run, set back to RUNNING (its params stay as logged), or a new run tagged with
+        the original when this store does not know it."""
+        from mlflow.exceptions import MlflowException
+
+        parent = resume["mlflow_run_id"]
+        with store_lock(uri):
+            client = MlflowClient(tracking_uri=uri)
+        try:
+            run = client.get_run(parent)
+        except MlflowException:
+            run = None
+        if run is None or run.info.lifecycle_stage != "active":
+            self.tags.update(resumed_from_run=parent, resumed_from_store=str(resume.get("tracking_uri")))
+            return self._create_run(uri, self.tags)
+        if run.info.status == "RUNNING" and process_alive(run.data.tags):
+            raise ConfigError(f"train.resume: MLflow run {parent} is still running (pid {run.data.tags.get('pid')} on "
+                              f"{run.data.tags.get('host')}); stop it first")
+        if run.info.status == "FINISHED" and run.data.tags.get("status") == "complete":
+            raise ConfigError(f"train.resume: MLflow run {parent} in {uri} is complete; nothing to resume")
+        client.update_run(parent, status="RUNNING")
+        log.info("tracking: continuing MLflow run %s in %s from episode %s", parent, uri, resume["episode"])
+        self.resumed = True
+        return client, run.info.experiment_id, parent
 
     def log(self, metrics: dict[str, float], step: int) -> None:
         """Buffered: nothing reaches the store until flush()."""

@@ -1,0 +1,274 @@
+"""Resume: a run stopped at episode k and continued from its checkpoint ends exactly as an uninterrupted
+run of the same seed; checkpoints are atomic, checksummed and load without running code. Real TorchRL,
+real OpenDSS (IEEE13), real sqlite MLflow stores."""
+
+import json
+import os
+import pickle
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+
+import marl_restore.loops.train as train_module
+from marl_restore.config import compose
+from marl_restore.errors import ConfigError
+from marl_restore.loops import checkpoint as ckpt
+from marl_restore.tracking.store import store_lock
+
+SHORT = ["+experiment=ieee13_masked", "train.episodes=10", "train.eval_every=3", "train.solution_repeats=1",
+         "train.progress=false", "seed=4"]
+TIMING = {"train_seconds", "solution_seconds", "resumed_from"}
+
+
+def train_in(folder: Path, uri: str, *overrides: str, stop_at: int | None = None) -> dict:
+    """train_task in-process with ``folder`` as the run directory; ``stop_at``: a real SIGTERM to this
+    process while episode ``stop_at`` learns (the handler finishes the episode, checkpoints, stops)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    learn, calls = train_module.learn_from, []
+
+    def learn_and_signal(*args):
+        calls.append(1)
+        if len(calls) == stop_at:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return learn(*args)
+
+    saved = train_module.run_dir, train_module.learn_from, signal.getsignal(signal.SIGTERM), \
+        signal.getsignal(signal.SIGINT)
+    train_module.run_dir, train_module.learn_from = (lambda: folder), learn_and_signal
+    try:
+        return train_module.train_task(compose([*SHORT, f"tracking.uri={uri}", *overrides]))
+    finally:
+        train_module.run_dir, train_module.learn_from = saved[:2]
+        signal.signal(signal.SIGTERM, saved[2])
+        signal.signal(signal.SIGINT, saved[3])
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """An uninterrupted run, and one stopped by SIGTERM at episode 7 (checkpoints every 2 episodes) in another
+    store."""
+    tmp = tmp_path_factory.mktemp("resume")
+    os.environ.setdefault("MARL_RESTORE_CACHE", str(tmp / "cache"))
+    full = train_in(tmp / "full", f"sqlite:///{tmp}/full.db")
+    with pytest.raises(KeyboardInterrupt):
+        train_in(tmp / "stopped", f"sqlite:///{tmp}/mlflow.db", "train.checkpoint_every=2", stop_at=7)
+    shutil.copytree(tmp / "stopped", tmp / "stopped_copy")  # as stopped, for the tests that damage copies of it
+    return tmp, full
+
+
+def test_a_stopped_run_resumed_ends_as_the_uninterrupted_one(stopped):
+    tmp, full = stopped
+    uri = f"sqlite:///{tmp}/mlflow.db"
+    interrupted = json.loads((tmp / "stopped" / "results.json").read_text())
+    assert interrupted["status"] == "interrupted" and interrupted["episodes"] == 7
+    assert interrupted["checkpoint"].endswith("episode_0000007")  # written on the stop request, not at 6
+    client = MlflowClient(tracking_uri=uri)
+    run = client.get_run(interrupted["mlflow_run_id"])
+    assert run.info.status == "KILLED" and run.data.tags["checkpoint_episode"] == "7"
+
+    resumed = train_in(tmp / "resumed", uri, f"train.resume=runs:/{run.info.run_id}")
+    assert resumed["resumed_from"]["episode"] == 7
+    assert {k: v for k, v in resumed.items() if k not in TIMING | {"mlflow_run_id", "tracking_uri"}} == \
+        {k: v for k, v in full.items() if k not in TIMING | {"mlflow_run_id", "tracking_uri"}}
+    for group in ("mg1", "mg2"):
+        a = torch.load(tmp / "full" / "policy" / f"{group}.pt", weights_only=True)
+        b = torch.load(tmp / "resumed" / "policy" / f"{group}.pt", weights_only=True)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    a = ckpt.load_state(ckpt.find(tmp / "full")[0])["agents"]
+    b = ckpt.load_state(ckpt.find(tmp / "resumed")[0])["agents"]
+    for group in a:  # target networks and optimizer moments too
+        for key, value in a[group]["agent"]["loss"].items():
+            assert torch.equal(value, b[group]["agent"]["loss"][key]), key
+        assert torch.equal(a[group]["agent"]["optimizer"]["state"][0]["exp_avg"],
+                           b[group]["agent"]["optimizer"]["state"][0]["exp_avg"])
+
+    run = client.get_run(interrupted["mlflow_run_id"])  # the same MLflow run, continued
+    assert resumed["mlflow_run_id"] == run.info.run_id and run.info.status == "FINISHED"
+    assert run.data.tags["resumed_from_episode"] == "7" and run.data.tags["status"] == "complete"
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "train/return")] == list(range(1, 11))
+    assert len(client.search_runs([run.info.experiment_id])) == 1
+
+
+def test_resume_into_a_store_that_does_not_know_the_run_tags_a_new_one(stopped, tmp_path):
+    tmp, full = stopped
+    folder = tmp_path / "stopped"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    resumed = train_in(tmp_path / "resumed", f"sqlite:///{tmp_path}/other.db", f"train.resume={folder}")
+    assert resumed["optimality_gap"] == full["optimality_gap"]
+    run = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/other.db").get_run(resumed["mlflow_run_id"])
+    parent = json.loads((folder / "results.json").read_text())["mlflow_run_id"]
+    assert run.data.tags["resumed_from_run"] == parent and run.data.tags["resumed_from_episode"] == "7"
+    assert run.info.status == "FINISHED"
+
+
+def test_a_torn_or_corrupt_checkpoint_falls_back_to_the_previous_one_or_is_refused(stopped, tmp_path, caplog):
+    tmp, _ = stopped
+    folder = tmp_path / "run"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    newest, previous = ckpt.checkpoints(folder / "checkpoints")
+    assert (newest.name, previous.name) == ("episode_0000007", "episode_0000006")  # two kept
+    with open(newest / "state.pt", "r+b") as handle:  # one flipped byte
+        handle.seek(100)
+        byte = handle.read(1)
+        handle.seek(100)
+        handle.write(bytes([byte[0] ^ 1]))
+    path, manifest = ckpt.find(folder)
+    assert path == previous and manifest["episode"] == 6
+    assert f"{newest / 'state.pt'} does not match its checksum" in caplog.text
+    assert "resuming from the previous checkpoint" in caplog.text
+    (previous / "manifest.json").unlink()  # a torn write: no manifest
+    with pytest.raises(ConfigError, match=r"train.resume: no usable checkpoint in .*no manifest.json \(a torn write\)"):
+        ckpt.find(folder)
+
+
+def test_a_crafted_pickle_is_refused_and_never_runs(stopped, tmp_path):
+    tmp, _ = stopped
+    folder = tmp_path / "run"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    newest = ckpt.checkpoints(folder / "checkpoints")[0]
+    marker = tmp_path / "ran"
+
+    class Exploit:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    torch.save({"agents": Exploit()}, newest / "state.pt", pickle_module=pickle)
+    manifest = json.loads((newest / "manifest.json").read_text())  # checksum updated: only the loader stands guard
+    manifest["files"]["state.pt"] = ckpt._sha256(newest / "state.pt")
+    (newest / "manifest.json").write_text(json.dumps(manifest))
+    path, _ = ckpt.find(folder)
+    with pytest.raises(ConfigError, match=r"state.pt is refused, it is not a checkpoint this code wrote"):
+        ckpt.load_state(path)
+    assert not marker.exists()
+
+
+def test_a_resume_with_another_config_or_without_checkpoints_is_one_line(stopped, tmp_path):
+    tmp, _ = stopped
+    folder = tmp / "stopped_copy"
+    with pytest.raises(ConfigError, match=r"train.resume: agent.lr=0.5 differs from the checkpoint's agent.lr=0.001"):
+        ckpt.resume_config(compose([*SHORT, f"train.resume={folder}", "agent.lr=0.5"]))
+    cfg, path, _ = ckpt.resume_config(compose([f"train.resume={folder}", "train.log_every=3"]))
+    assert cfg.experiment_name == "ieee13_masked" and cfg.train.episodes == 10 and cfg.train.log_every == 3
+    assert cfg.train.resume == str(path) and path.name == "episode_0000007"
+    with pytest.raises(ConfigError, match=r"train.resume: no checkpoint in "):
+        ckpt.resume_config(compose([f"train.resume={tmp_path}"]))
+    with pytest.raises(ConfigError, match=r"train.resume: no run 'nope'"):
+        ckpt.resume_config(compose(["train.resume=runs:/nope", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]))
+
+
+def cli(tmp_path: Path, run: str, *args: str, background: bool = False, store: str = "mlflow.db"):
+    cmd = [sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path}/{run}",
+           f"tracking.uri=sqlite:///{tmp_path}/{store}", "train.progress=false", *args]
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
+    if background:
+        return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+
+
+def wait_for_episode(tmp_path: Path, proc, episode: int) -> str:
+    """The run id once the store holds ``train/return`` at ``episode`` (the run logs every episode)."""
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if (tmp_path / "mlflow.db").exists():
+            with store_lock(f"sqlite:///{tmp_path}/mlflow.db"):  # not while the run creates the tables
+                client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+                client.search_experiments()
+            experiment = client.get_experiment_by_name("ieee13")
+            runs = client.search_runs([experiment.experiment_id]) if experiment else []
+            steps = [m.step for r in runs for m in client.get_metric_history(r.info.run_id, "train/return")]
+            if steps and max(steps) >= episode:
+                return runs[0].info.run_id
+        time.sleep(0.3)
+    raise AssertionError(proc.stderr.read() if proc.poll() is not None else "the run did not get there in time")
+
+
+def test_sigterm_before_the_first_checkpoint_keeps_one_and_the_run_resumes_to_the_end(tmp_path):
+    """A real training process, SIGTERMed mid-run before its first checkpoint interval: MLflow KILLED (never
+    FINISHED), a checkpoint of the last episode done that loads; train.resume=runs:/RUN_ID finishes it."""
+    proc = cli(tmp_path, "run", *SHORT, "train.episodes=20", "train.checkpoint_every=1000", "train.log_every=1",
+               background=True)
+    run_id = wait_for_episode(tmp_path, proc, 3)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=120)
+    assert proc.returncode != 0
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db")
+    assert client.get_run(run_id).info.status == "KILLED"
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["status"] == "interrupted" and 3 <= results["episodes"] < 20 and "optimality_gap" not in results
+    path, manifest = ckpt.find(tmp_path / "run")
+    assert manifest["episode"] == results["episodes"] and ckpt.load_state(path)["book"]["history"]
+
+    proc = cli(tmp_path, "resumed", f"train.resume=runs:/{run_id}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = json.loads((tmp_path / "resumed" / "results.json").read_text())
+    assert resumed["status"] == "complete" and resumed["episodes"] == 20 and resumed["mlflow_run_id"] == run_id
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["resumed_from_episode"] == str(results["episodes"])
+    assert [m.step for m in client.get_metric_history(run_id, "train/return")] == list(range(1, 21))
+
+
+def test_resuming_a_complete_run_is_refused(stopped):
+    tmp, _ = stopped
+    full_id = json.loads((tmp / "full" / "results.json").read_text())["mlflow_run_id"]
+    with pytest.raises(ConfigError, match=rf"train.resume: MLflow run {full_id} in .* is complete; nothing to resume"):
+        train_in(tmp / "again", f"sqlite:///{tmp}/full.db", f"train.resume=runs:/{full_id}")
+
+
+def test_a_corrupt_checkpoint_on_the_command_line_is_one_line_exit_2(stopped, tmp_path):
+    tmp, _ = stopped
+    folder = tmp_path / "run"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    for path in ckpt.checkpoints(folder / "checkpoints"):
+        (path / "state.pt").write_bytes(b"garbage")
+    proc = cli(tmp_path, "resumed", f"train.resume={folder}")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
+    assert line.startswith("error: train.resume: no usable checkpoint in") and "does not match its checksum" in line
+
+
+@pytest.mark.slow
+def test_sigkill_at_a_random_episode_then_resume_matches_the_uninterrupted_run_bit_for_bit(tmp_path):
+    args = [*SHORT, "train.episodes=30", "train.checkpoint_every=1", "train.log_every=1"]
+    proc = cli(tmp_path, "full", *args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    full = json.loads((tmp_path / "full" / "results.json").read_text())
+    (tmp_path / "mlflow.db").unlink()
+    proc = cli(tmp_path, "killed", *args, background=True)
+    run_id = wait_for_episode(tmp_path, proc, random.Random().randint(3, 25))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(run_id).info.status == "RUNNING"
+    proc = cli(tmp_path, "resumed", f"train.resume={tmp_path}/killed")  # the pid is gone: resumable
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = json.loads((tmp_path / "resumed" / "results.json").read_text())
+    skip = TIMING | {"mlflow_run_id", "tracking_uri"}
+    assert {k: v for k, v in resumed.items() if k not in skip} == {k: v for k, v in full.items() if k not in skip}
+    for group in ("mg1", "mg2"):
+        a = torch.load(tmp_path / "full" / "policy" / f"{group}.pt", weights_only=True)
+        b = torch.load(tmp_path / "resumed" / "policy" / f"{group}.pt", weights_only=True)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.slow
+def test_sigkill_while_checkpointing_always_leaves_a_usable_checkpoint(tmp_path):
+    for attempt in range(4):
+        folder = f"run{attempt}"
+        proc = cli(tmp_path, folder, *SHORT, "train.episodes=100000", "train.checkpoint_every=1", background=True)
+        deadline = time.time() + 240
+        while not list((tmp_path / folder).glob("checkpoints/episode_*")) and time.time() < deadline:
+            time.sleep(0.1)
+        time.sleep(random.Random(attempt).uniform(0.5, 3.0))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        path, manifest = ckpt.find(tmp_path / folder)
+        state = ckpt.load_state(path)
+        assert len(state["book"]["history"]) == manifest["episode"]
+        assert {a["buffer"]["_storage"]["_len"] for a in state["agents"].values()} == {manifest["episode"] * 10}

@@ -82,6 +82,9 @@ map:
 hydra:
   job:
     chdir: false
+  callbacks:   # a multirun lists every job in <sweep dir>/sweep_summary.json; failed jobs make it exit non-zero
+    sweep_summary:
+      _target_: marl_restore.sweeps.SweepSummary
   run:   # microseconds + names: parallel launches from one folder never share a run directory
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${task}_${experiment_name}_seed${seed}
   sweep:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from .errors import UserError
@@ -24,8 +26,15 @@ def _hydra_main(cfg: DictConfig) -> float | None:
 
     try:
         return objective(cfg, run_task(cfg))  # a sweeper's value (Optuna); Hydra ignores it otherwise
-    except UserError as exc:
-        fail(exc)
+    except Exception as exc:
+        if HydraConfig.get().mode != RunMode.MULTIRUN:
+            if isinstance(exc, UserError):
+                fail(exc)
+            raise
+        from .sweeps import record_failure  # a failed job is recorded and the sweep goes on
+
+        print(f"error: {record_failure(exc, isinstance(exc, UserError))}", file=sys.stderr)
+        return None
 
 
 def main() -> None:
@@ -38,6 +47,12 @@ def main() -> None:
         except UserError as exc:
             fail(exc)
     _hydra_main()
+    from .sweeps import failure_line
+
+    failed = failure_line()  # a multirun whose jobs failed ends non-zero, naming them
+    if failed:
+        print(f"error: {failed[0]}", file=sys.stderr)
+        sys.exit(failed[1])
 
 
 if __name__ == "__main__":

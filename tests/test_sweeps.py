@@ -68,3 +68,29 @@ def test_objective_is_a_results_key_of_a_training_run():
     assert objective(OmegaConf.create({"train": {"objective": None}}), {"task": "train", "optimality_gap": 0.25}) is None
     with pytest.raises(ConfigError, match="train.objective: 'gap' is not a number.*optimality_gap"):
         objective(OmegaConf.create({"train": {"objective": "gap"}}), {"task": "train", "optimality_gap": 0.25})
+
+
+def test_a_failing_job_is_recorded_and_the_sweep_goes_on_then_exits_non_zero(tmp_path):
+    """Job 0 has a bad value, job 1 fails mid-run (its first checkpoint cannot be written), job 2 completes."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    (tmp_path / "sweep" / "job1").mkdir(parents=True)
+    (tmp_path / "sweep" / "job1" / "checkpoints").write_text("not a folder")
+    cmd = [sys.executable, "-m", "marl_restore", "-m", f"hydra.sweep.dir={tmp_path}/sweep",
+           "hydra.sweep.subdir=job${hydra.job.num}", f"tracking.uri={uri}", *SHORT, "train.checkpoint_every=2",
+           "env.horizon=0,10,11"]
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert errors[0].startswith("error: sweep job #0 (") and errors[0].endswith(
+        " env.horizon=0) bad input: env.horizon: must be >= 1, got 0")
+    assert errors[1].startswith("error: sweep job #1 (") and " env.horizon=10) failed: " in errors[1]
+    assert errors[-1].startswith("error: 2 of 3 sweep jobs failed: #0 (env.horizon=0): env.horizon: must be >= 1")
+    summary = json.loads((tmp_path / "sweep" / "sweep_summary.json").read_text())
+    assert [(j["job"], j["status"]) for j in summary["jobs"]] == [(0, "bad input"), (1, "failed"), (2, "complete")]
+    assert summary["failed"] == [0, 1]
+    client = MlflowClient(tracking_uri=uri)
+    runs = {r.info.run_id: r.info.status for r in client.search_runs([client.get_experiment_by_name("ieee13").experiment_id])}
+    assert sorted(runs.values()) == ["FAILED", "FINISHED"]
+    assert runs[summary["jobs"][1]["mlflow_run_id"]] == "FAILED" and runs[summary["jobs"][2]["mlflow_run_id"]] == "FINISHED"

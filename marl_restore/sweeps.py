@@ -1,0 +1,95 @@
+"""Hydra multiruns that survive a failing job: the job is recorded and the sweep goes on.
+
+In a multirun each job's failure (bad input or an error during the run; a training run's MLflow run
+then ends FAILED) is caught in the job, printed as one ``error:`` line and written to
+``<job dir>/job_failed.json``; Hydra sees the job return and launches the rest. When the sweep ends,
+:class:`SweepSummary` (a Hydra callback, conf/config.yaml) writes ``<sweep dir>/sweep_summary.json``
+listing every job with its overrides, status, results.json and MLflow run, and the process exits
+non-zero naming the failed jobs (2 when every failure was bad input, else 1).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import traceback
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+FAILED = "job_failed.json"
+SUMMARY = "sweep_summary.json"
+ended: list[dict] = []  # the summaries of the sweeps this process ran (read by __main__ for its exit code)
+
+
+def record_failure(exc: BaseException, bad_input: bool) -> str:
+    """The job's failure as ``<job dir>/job_failed.json``; the one line to print."""
+    hc = HydraConfig.get()
+    folder = Path(hc.runtime.output_dir)
+    overrides = list(hc.overrides.task)
+    message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    data = {"job": hc.job.num, "overrides": overrides, "status": "bad input" if bad_input else "failed",
+            "error": message if bad_input else f"{type(exc).__name__}: {message}"}
+    if not bad_input:
+        data["traceback"] = traceback.format_exception(exc)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / FAILED).write_text(json.dumps(data, indent=1) + "\n")
+    return f"sweep job #{hc.job.num} ({' '.join(overrides)}) {data['status']}: {data['error']}"
+
+
+def _job(folder: Path) -> dict | None:
+    try:
+        hydra_cfg = OmegaConf.load(folder / ".hydra" / "hydra.yaml").hydra
+        overrides = list(OmegaConf.load(folder / ".hydra" / "overrides.yaml"))
+    except OSError:
+        return None
+    job: dict[str, Any] = {"job": hydra_cfg.job.num, "overrides": overrides, "directory": str(folder)}
+    if (folder / FAILED).exists():
+        failure = json.loads((folder / FAILED).read_text())
+        job.update(status=failure["status"], error=failure["error"])
+    elif (folder / "results.json").exists():
+        results = json.loads((folder / "results.json").read_text())
+        job.update(status=results.get("status", "complete"), results=str(folder / "results.json"))
+    else:
+        job["status"] = "unknown (no results.json: the job did not end here)"
+    results = folder / "results.json"
+    if results.exists():
+        job["mlflow_run_id"] = json.loads(results.read_text()).get("mlflow_run_id")
+    return job
+
+
+class SweepSummary(Callback):
+    """Writes ``sweep_summary.json`` when a multirun ends and keeps it for the exit code."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep = Path(config.hydra.sweep.dir)
+        jobs = sorted(filter(None, (_job(p.parent.parent) for p in sweep.glob("**/.hydra/hydra.yaml"))),
+                      key=lambda j: j["job"])
+        failed = [j for j in jobs if j["status"] not in ("complete",)]
+        summary = {"sweep_dir": str(sweep), "jobs": jobs, "failed": [j["job"] for j in failed]}
+        (sweep / SUMMARY).write_text(json.dumps(summary, indent=1) + "\n")
+        summary["path"] = str(sweep / SUMMARY)
+        summary["bad_input_only"] = bool(failed) and all(j["status"] == "bad input" for j in failed)
+        ended.append(summary)
+        log.info("sweep: %d of %d jobs complete; %s", len(jobs) - len(failed), len(jobs), sweep / SUMMARY)
+
+
+def failure_line() -> tuple[str, int] | None:
+    """The one line and exit code for the sweeps of this process that had failed jobs, or None."""
+    failed = [(s, j) for s in ended for j in s["jobs"] if j["job"] in s["failed"]]
+    if not failed:
+        return None
+    total = sum(len(s["jobs"]) for s in ended)
+    shared = set.intersection(*(set(j["overrides"]) for s in ended for j in s["jobs"]))  # name jobs by what varies
+
+    def name(job: dict) -> str:
+        return " ".join(o for o in job["overrides"] if o not in shared) or "no overrides"
+
+    jobs = "; ".join(f"#{j['job']} ({name(j)}): {j.get('error', j['status'])}" for _, j in failed)
+    code = 2 if all(s["bad_input_only"] for s in ended if s["failed"]) else 1
+    return f"{len(failed)} of {total} sweep jobs failed: {jobs} (summary: {ended[-1]['path']})", code

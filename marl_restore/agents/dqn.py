@@ -93,7 +93,7 @@ class DQNAgent:
         torch.save(self.state_dict(), path)
 
     def load(self, path: Path) -> None:
-        self.load_state_dict(torch.load(path, weights_only=False))
+        self.load_state_dict(torch.load(path, weights_only=True))  # tensors and plain containers only: never code
 
     def save_policy(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,8 @@
 
     python -m marl_restore task=report report.feeders=[ieee13]
 
-Only FINISHED runs count (their ``final/*`` metrics). A RUNNING run is listed apart: still running
+Only FINISHED runs count (their ``final/*`` metrics), grouped by run name and the config that matters
+(a hash of the logged params minus the seed and paths); a seed run twice with one config counts once. A RUNNING run is listed apart: still running
 when the process its ``host``/``pid``/``pid_started`` tags name is alive on this host, skipped as
 stale when it is gone (a SIGKILLed run stays RUNNING: MLflow cannot end it), and "elsewhere" when it
 ran on another host, where this process cannot tell.
@@ -10,6 +11,8 @@ ran on another host, where this process cannot tell.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import statistics
 
@@ -24,18 +27,34 @@ COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes
            "violations_eval", "train_seconds", "solution_seconds")
 
 
+# params that do not change what a run learns: where things are, how they are shown, the seed (a group's axis)
+NOT_CONFIG = ("seed", "train.resume", "train.progress", "train.log_every", "train.torch_threads", "train.objective",
+              "train.solution_repeats", "tracking.", "feeders.", "optimum.cache")
+
+
+def config_hash(params: dict[str, str]) -> str:
+    """SHA-256 of a run's logged config minus the seed and paths: runs with the same hash pool over seeds."""
+    kept = {k: v for k, v in params.items() if not any(k == n or (n.endswith(".") and k.startswith(n)) for n in NOT_CONFIG)}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
+
+
 def summarize(client: MlflowClient, feeder: str) -> list[dict]:
+    """One row per experiment name and config (:func:`config_hash`), each seed counted once."""
     experiment = client.get_experiment_by_name(feeder)
     if experiment is None:
         return []
-    runs = client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=5000)
-    by_name: dict[str, list] = {}
-    for run in runs:
-        by_name.setdefault(run.info.run_name, []).append(run)
+    runs = client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=5000,
+                              order_by=["attributes.start_time DESC"])
+    groups: dict[tuple[str, str], dict[str, object]] = {}
+    for run in runs:  # newest first: a seed run again with the same config counts once, its newest run
+        groups.setdefault((run.info.run_name, config_hash(run.data.params)), {}).setdefault(run.data.tags.get("seed"), run)
+    names = [name for name, _ in groups]
     rows = []
-    for name, group in sorted(by_name.items()):
-        row = {"feeder": feeder, "experiment": name, "runs": len(group),
-               "seeds": sorted({r.data.tags.get("seed") for r in group})}
+    for (name, digest), by_seed in sorted(groups.items()):
+        group = list(by_seed.values())
+        label = name if names.count(name) == 1 else f"{name} [config {digest[:8]}]"
+        row = {"feeder": feeder, "experiment": label, "config": digest, "runs": len(group),
+               "seeds": sorted(by_seed, key=lambda s: (len(str(s)), str(s)))}
         for col in COLUMNS:
             values = [r.data.metrics[f"final/{col}"] for r in group if f"final/{col}" in r.data.metrics]
             row[col] = statistics.median(values) if values else None

@@ -321,6 +321,7 @@ class Circuit(Topology):
         for name in dss.Loads.AllNames():
             dss.Circuit.SetActiveElement(f"load.{name}")
             load_bus[name] = dss.CktElement.BusNames()[0].split(".")[0].lower()
+        self._load_bus = load_bus
         weights = {}
         self.breaker_loads: list[list[str]] = []
         for b, (_, behind) in zip(spec.breakers, self._breaker_ends):
@@ -412,6 +413,53 @@ class Circuit(Topology):
                 if 1 <= n <= 3:
                     out[section, n - 1] += q
         return out
+
+    def series_network(self) -> tuple[nx.MultiGraph, dict[str, str], set[str]]:
+        """What a loss bound needs: (the bus graph of every series element that can carry current in
+        this coupling mode: closed elements, breakers, and ties when networked; edge key = element name,
+        data ``r_min``/``x_min`` = the least eigenvalue of the element's series resistance / reactance
+        matrix in ohms for a line whose conductors are all phases, else 0, ``kv`` = its bus2 base kV
+        line-to-neutral; each restoration load's bus; every bus holding a source: DER units, Vsources,
+        generators, PV systems, storage)."""
+        dss, spec = self.dss, self.spec
+        never = {e.lower() for e in spec.outage} | ({e.lower() for e in spec.ties} if spec.coupling != "networked"
+                                                   else set())
+        switching = set(self._breaker_elements) | {e.lower() for e in spec.ties}
+        gfm_lines = {f"line.{d.name}_gfm" for d in spec.ders if d.mode == "grid_forming"}
+        for i, closed in enumerate(self._applied):  # every breaker closed: YPrim of a closed element
+            if not closed:
+                self._switch(self._breaker_elements[i], True)
+                self._applied[i] = 1
+        dss.Solution.BuildYMatrix(2, True)  # YPrim is stale until the system matrix is rebuilt
+        graph = nx.MultiGraph()
+        for name, terms, is_open in series_elements(dss):
+            if name in gfm_lines or name in never or (is_open and name not in switching):
+                continue
+            r_min = x_min = 0.0
+            nodes = list(dss.CktElement.NodeOrder())
+            if name.startswith("line.") and len(terms) == 2 and all(1 <= n <= 3 for n in nodes):
+                y = np.asarray(dss.CktElement.YPrim())
+                n = len(nodes) // 2
+                y = (y[0::2] + 1j * y[1::2]).reshape(2 * n, 2 * n)
+                try:
+                    z = np.linalg.inv(-y[:n, n:])  # series impedance: the off-diagonal block is -Z^-1
+                    r_min = max(float(np.linalg.eigvalsh((z.real + z.real.T) / 2).min()), 0.0)
+                    x_min = max(float(np.linalg.eigvalsh((z.imag + z.imag.T) / 2).min()), 0.0)
+                except np.linalg.LinAlgError:
+                    pass
+            kv = self._kv_base(terms[1]) if len(terms) > 1 else 0.0
+            for other in terms[1:]:
+                graph.add_edge(terms[0], other, key=name, r_min=r_min, x_min=x_min, kv=kv,
+                               conductors=len(nodes) // max(len(terms), 1))
+        sources = {d.bus.split(".")[0].lower() for d in spec.ders}
+        for cls in ("Vsource", "Generator", "PVsystem", "Storage"):
+            for name in getattr(dss, f"{cls}s").AllNames():
+                if name.lower() == "none":
+                    continue
+                dss.Circuit.SetActiveElement(f"{cls.lower()}.{name}")
+                if dss.CktElement.Enabled():
+                    sources.add(dss.CktElement.BusNames()[0].split(".")[0].lower())
+        return graph, {n: self._load_bus[n] for n in self.load_names}, sources
 
     def _kv_base(self, bus: str) -> float:
         self.dss.Circuit.SetActiveBus(bus)

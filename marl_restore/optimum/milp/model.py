@@ -20,6 +20,8 @@ from .network import Network, ScenarioData
 
 POLYGON_SIDES = 16  # outer polygon of an apparent-power disc: each side is a valid inequality
 INF = highspy.kHighsInf
+START_POINTS = (0.25, 0.5, 0.75, 1.0)  # tangents of the loss bound at these fractions of every section on
+MAX_TANGENTS = 200  # tangent points carried over from earlier scenarios
 
 
 class IslandModel:
@@ -34,7 +36,10 @@ class IslandModel:
         self._tree_rows()
         self._balance_rows()
         self._der_rows()
+        self._loss_rows()
         self.cuts: list[tuple[dict[int, float], float]] = []  # (section -> coefficient, lower bound)
+        self.tangent_points: list[dict[int, float]] = []  # section -> value; valid in every scenario
+        self.dynamic_rows = 0  # cuts and tangents, the last rows of the model
         self.solve_seconds = 0.0
         self.set_scenario(data)
 
@@ -102,15 +107,67 @@ class IslandModel:
             self.polygons[i] = [(self._row({cp: math.cos(a), cq: math.sin(a)}, -INF, INF), [cp, cq])
                                 for cp, cq in pairs for a in angles]
 
+    def _loss_rows(self) -> None:
+        """Three-phase balance with a loss lower bound (docs/optimum.md, "Loss bound"): total DER kW
+        - demand - loss_p >= core demand, the same in kvar with loss_q; loss_p and loss_q lie above
+        tangents of the convex quadratic bound of the island's series losses (added per scenario)."""
+        isl = self.island
+        self.loss_p, self.loss_q = self._col(0.0, INF), self._col(0.0, INF)
+        self.total = {}
+        for kind, cols, loss in (("p", self.p, self.loss_p), ("q", self.q, self.loss_q)):
+            self.total[kind] = self._row({**{cols[i]: 1.0 for i in isl.ders}, loss: -1.0}, -INF, INF)
+        groups = self.net.losses[self.index] if self.net.losses else None
+        self.groups = groups if groups is not None and len(groups.start) else None
+        if self.groups is not None:
+            column = {s: k for k, s in enumerate(isl.sections)}
+            sec = self.net.grid.load_section[groups.order]
+            self._load_col = np.array([column.get(int(s), len(isl.sections)) for s in sec], dtype=np.int64)
+
+    def _flows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per loss group: (coefficient of each section's e_s, constant from the core) in its flow."""
+        g, n = self.groups, len(self.island.sections)
+        m = np.zeros((len(g.order) + 1, n + 1))
+        m[np.arange(1, len(g.order) + 1), self._load_col] = self.data.load_kw[g.order]
+        m = np.cumsum(m, axis=0)
+        flow = m[g.end] - m[g.start]
+        return flow[:, :n], flow[:, n]
+
+    def _tangent_rows(self, point: dict[int, float]) -> None:
+        """loss >= psi(e0) + grad psi(e0) (e - e0) at e0 = ``point``, for kW (r) and kvar (x): a
+        tangent of a convex function lies below it everywhere, so every state keeps its real losses."""
+        coef, const = self._flow_coef
+        e0 = np.array([point.get(s, 0.0) for s in self.island.sections])
+        x0 = coef @ e0 + const
+        for loss, a in ((self.loss_p, self.groups.r), (self.loss_q, self.groups.x)):
+            slope = (2 * a * x0) @ coef
+            rhs = float((a * (2 * x0 * const - x0 * x0)).sum())
+            terms = {self.e[s]: -float(v) for s, v in zip(self.island.sections, slope) if v > 1e-12}
+            self._row({loss: 1.0, **terms}, rhs, INF)
+            self.dynamic_rows += 1
+
+    def loss_bound(self, on: set[int]) -> float:
+        """psi of a state: the kW the island's series losses take at least."""
+        if self.groups is None:
+            return 0.0
+        coef, const = self._flow_coef
+        x = coef @ np.array([1.0 if s in on else 0.0 for s in self.island.sections]) + const
+        return float((self.groups.r * x * x).sum())
+
+    def add_tangent(self, on: set[int]) -> None:
+        if self.groups is not None:
+            point = {s: 1.0 for s in on}
+            self.tangent_points.append(point)
+            self._tangent_rows(point)
+
     # ------------------------------------------------------------------ per scenario
     def set_scenario(self, data: ScenarioData) -> None:
         """Costs, demand coefficients, DER limits and out-of-service sections of ``data``."""
         h, isl, grid = self.h, self.island, self.net.grid
         self.data = data
-        if self.cuts:  # cuts hold for the scenario that earned them only
-            n, k = h.getNumRow(), len(self.cuts)
+        if self.dynamic_rows:  # cuts hold for the scenario that earned them only; tangents are rebuilt
+            n, k = h.getNumRow(), self.dynamic_rows
             h.deleteRows(k, np.arange(n - k, n, dtype=np.int32))
-            self.cuts = []
+            self.cuts, self.dynamic_rows = [], 0
         for s, c in self.e.items():
             h.changeColCost(c, float(data.weight[s]))
             h.changeColBounds(c, 0.0, 0.0 if s in data.forbidden else 1.0)
@@ -119,6 +176,16 @@ class IslandModel:
             for s, c in self.e.items():
                 h.changeCoeff(row, c, -float(demand[s, phase - 1]))
             h.changeRowBounds(row, float(sum(demand[s, phase - 1] for s in isl.core)), INF)
+        for kind, row in self.total.items():
+            demand = (data.demand_p if kind == "p" else data.demand_q).sum(axis=1)
+            for s, c in self.e.items():
+                h.changeCoeff(row, c, -float(demand[s]))
+            h.changeRowBounds(row, float(sum(demand[s] for s in isl.core)), INF)
+        if self.groups is not None:
+            self._flow_coef = self._flows()
+            allowed = [s for s in isl.sections if s not in data.forbidden]
+            for point in [{s: f for s in allowed} for f in START_POINTS] + self.tangent_points[-MAX_TANGENTS:]:
+                self._tangent_rows(point)
         for i in isl.ders:
             h.changeColBounds(self.p[i], 0.0, float(data.der_kw[i]))
         caps = grid.der_kw_cap[isl.ders]
@@ -151,6 +218,7 @@ class IslandModel:
             raise RuntimeError(f"HiGHS stopped without a solution: {self.h.modelStatusToString(status)}")
         col = np.asarray(self.h.getSolution().col_value)
         on = {s for s, c in self.e.items() if col[c] > 0.5}
+        self.last_loss = float(col[self.loss_p])
         value = float(sum(self.data.weight[s] for s in on))
         return on, value, max(float(info.mip_dual_bound), value)
 
@@ -158,6 +226,7 @@ class IslandModel:
         """sum(coef x e_s) >= lower over sections (cover and no-good cuts, solve.py)."""
         self.cuts.append((terms, lower))
         self._row({self.e[s]: v for s, v in terms.items()}, lower, INF)
+        self.dynamic_rows += 1
 
     def satisfies_cuts(self, on: set[int]) -> bool:
         return all(sum(v for s, v in terms.items() if s in on) >= lower - 1e-9 for terms, lower in self.cuts)

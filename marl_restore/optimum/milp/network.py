@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import networkx as nx
 import numpy as np
 from networkx.utils import UnionFind
 
@@ -55,6 +56,24 @@ class ScenarioData:
     der_phase_kva: np.ndarray  # per-phase apparent-power bound (per_phase rating)
     der_kva: np.ndarray  # three-phase apparent-power bound (total rating)
     forbidden: set[int]  # sections behind a breaker that may not close
+    load_kw: np.ndarray  # per load: the least kW it draws in the voltage band (rated x factor)
+
+
+@dataclass
+class LossGroups:
+    """Lines whose downstream side holds no source, grouped by the loads downstream of them.
+
+    Group g: the loads ``order[start[g]:end[g]]`` (spec load indices, in a depth-first order of the
+    island's bus tree, so a subtree's loads are contiguous) lie downstream; ``r[g]`` and ``x[g]`` are
+    the group's lines' sum of lambda_min(R) / (conductors x (v_max kV_LN)^2 x 1000) and the same with X:
+    the group's series losses are at least ``r[g] x flow^2`` kW and ``x[g] x flow^2`` kvar for the kW
+    ``flow`` its downstream loads draw (docs/optimum.md, "Loss bound")."""
+
+    order: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    r: np.ndarray
+    x: np.ndarray
 
 
 @dataclass
@@ -64,6 +83,7 @@ class Network:
     island_of: dict[int, int]  # section -> island
     split: np.ndarray  # (n_sections, 3) share of a section's demand on each phase (rows sum to 1 or 0)
     shunt_kvar: np.ndarray  # (n_sections, 3) shunt injection at nominal voltage
+    losses: list[LossGroups] = field(default_factory=list)  # per island
 
     def scenario(self) -> ScenarioData:
         """The grid's active scenario in the model's terms (every bound a relaxation, docs/optimum.md)."""
@@ -84,7 +104,7 @@ class Network:
             weight=np.bincount(grid.load_section[controllable], weighted[controllable], minlength=n),
             core_weighted=float(weighted[~controllable].sum()), der_kw=np.asarray(grid.der_kw_cap) * tol,
             der_phase_kva=grid.der_kva_cap / phases * v_hi * tol, der_kva=grid.der_kva_cap * tol,
-            forbidden=forbidden)
+            forbidden=forbidden, load_kw=grid.load_rated_kw * factor)
 
 
 def _islands(grid: RestorationGrid) -> list[Island]:
@@ -150,5 +170,66 @@ def read_network(grid: RestorationGrid) -> Network:
     island_of = {s: k for k, isl in enumerate(islands) for s in [*isl.core, *isl.sections]}
     split = _phase_split(grid)
     shunt = grid.section_shunt_kvar()
+    losses = _loss_groups(grid, islands)
     grid.reset()
-    return Network(grid, islands, island_of, split, shunt)
+    return Network(grid, islands, island_of, split, shunt, losses)
+
+
+def _loss_groups(grid: RestorationGrid, islands: list[Island]) -> list[LossGroups]:
+    """Per island: the bridges of its bus graph (every breaker closed) whose far side holds no source,
+    grouped by their downstream loads. A bridge carries all the power its far side consumes, and
+    nothing feeds that side but the bridge (docs/optimum.md, "Loss bound")."""
+    graph, load_bus, sources = grid.series_network()
+    v_hi = grid.spec.limits.voltage_pu[1]
+    loads_at: dict[str, list[int]] = {}
+    for i, name in enumerate(grid.load_names):
+        loads_at.setdefault(load_bus[name], []).append(i)
+    out = []
+    for island in islands:
+        members = set(island.core) | set(island.sections)
+        buses = [b for b in graph.nodes if grid.section_of.get(b) in members]
+        sub = graph.subgraph(buses)
+        simple = nx.Graph(sub)
+        parallel = {frozenset((u, v)) for u, v in simple.edges if sub.number_of_edges(u, v) > 1}
+        bridges = {frozenset(e) for e in nx.bridges(simple)} - parallel
+        roots = [grid.spec.ders[i].bus.split(".")[0].lower() for i in island.ders]
+        pre, enter, leave, order, n_src = {}, {}, {}, [], 0
+        for root in roots:  # depth-first from a source bus: a bus's subtree is one interval of order
+            if root in pre or root not in simple:
+                continue
+            pre[root], enter[root] = len(pre), (len(order), n_src)
+            order.extend(loads_at.get(root, []))
+            n_src += root in sources
+            stack = [(root, iter(simple[root]))]
+            while stack:
+                bus, it = stack[-1]
+                nxt = next((b for b in it if b not in pre), None)
+                if nxt is None:
+                    leave[bus] = (len(order), n_src)
+                    stack.pop()
+                    continue
+                pre[nxt], enter[nxt] = len(pre), (len(order), n_src)
+                order.extend(loads_at.get(nxt, []))
+                n_src += nxt in sources
+                stack.append((nxt, iter(simple[nxt])))
+        groups: dict[tuple[int, int], list[float]] = {}
+        for u, v, data in sub.edges(data=True):
+            if frozenset((u, v)) not in bridges or (data["r_min"] <= 0 and data["x_min"] <= 0):
+                continue
+            if u not in pre or v not in pre:
+                continue
+            child = v if pre[v] > pre[u] else u  # a bridge is an edge of every depth-first tree
+            (start, s0), (end, s1) = enter[child], leave[child]
+            if s1 > s0 or end <= start:  # a source downstream, or no load: no bound from this line
+                continue
+            kv = data["kv"] * v_hi
+            scale = 1.0 / (max(data["conductors"], 1) * kv * kv * 1000.0) if kv > 0 else 0.0
+            acc = groups.setdefault((start, end), [0.0, 0.0])
+            acc[0] += data["r_min"] * scale
+            acc[1] += data["x_min"] * scale
+        keys = sorted(groups)
+        out.append(LossGroups(order=np.asarray(order, dtype=np.int64),
+                              start=np.array([k[0] for k in keys], dtype=np.int64),
+                              end=np.array([k[1] for k in keys], dtype=np.int64),
+                              r=np.array([groups[k][0] for k in keys]), x=np.array([groups[k][1] for k in keys])))
+    return out

@@ -19,6 +19,7 @@ from .network import Island, Network, read_network
 
 MONOTONE_DER = ("der_kw:", "der_kva:", "der_phase:")  # more load never lowers a DER's output
 THERMAL = ("line_rating", "transformer_rating")
+TANGENT_TOL = 1e-6  # kW: a candidate's loss column this far below its loss bound earns a tangent
 
 
 def island_state(net: Network, k: int, on: set[int]) -> tuple[int, ...]:
@@ -112,6 +113,9 @@ def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadl
     if found is None:
         return None
     on, value, bound = found
+    tangent = model.loss_bound(on) > model.last_loss + TANGENT_TOL
+    if tangent:  # the candidate's loss column sits below the bound: a tangent there cuts it off
+        model.add_tangent(on)
     if search.feasible(on):
         search.offer(on)
         return {"bound": bound, "cut": None}

@@ -1,0 +1,63 @@
+"""The MILP's loss bound is a relaxation: on OpenDSS-feasible states (greedy answers, optima, random
+states, scenarios) the quadratic bound on series losses never exceeds the engine's losses, so the
+loss rows cut off no feasible state; optima are the ones found before the bound existed."""
+
+import numpy as np
+import pytest
+
+from marl_restore.grid import RestorationGrid
+from marl_restore.grid.scenario import Scenario, ScenarioSampler, draw_scenario
+from marl_restore.optimum.milp import read_network, solve_milp
+from marl_restore.policies import greedy_plan
+
+
+def loss_bound(grid, net, state) -> float:
+    """psi(state): sum over loss groups of r_g x (kW its downstream energized loads draw)^2."""
+    on = np.isin(grid.load_section, list(grid.energized_sections(state)))
+    kw = grid.load_rated_kw * on
+    total = 0.0
+    for groups in net.losses:
+        cum = np.concatenate([[0.0], np.cumsum(kw[groups.order])])
+        flow = cum[groups.end] - cum[groups.start]
+        total += float((groups.r * flow * flow).sum())
+    return total
+
+
+def feasible_states(grid, extra, count=40, seed=0):
+    rng = np.random.default_rng(seed)
+    states = list(extra)
+    for _ in range(count):
+        states.append(tuple(int(v) for v in rng.random(len(grid.breaker_names)) < rng.uniform(0.2, 1.0)))
+    return [s for s in states if grid.is_feasible(s)]
+
+
+@pytest.mark.parametrize("coupling", ["isolated", "networked"])
+def test_loss_bound_never_exceeds_opendss_losses(coupling):
+    grid = RestorationGrid("ieee123", coupling=coupling)
+    sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), priority_probability=0.1,
+                              priority_weight=(2.0, 5.0), stuck_open=0.05, faulted=0.03, split="test")
+    net = read_network(grid)
+    assert sum(len(g.start) for g in net.losses) > 0
+    checked, bound_total, loss_total = 0, 0.0, 0.0
+    for index in (None, 0, 1):
+        scenario = Scenario() if index is None else draw_scenario(grid, sampler, index)
+        grid.set_scenario(scenario)
+        extra = [tuple(greedy_plan(grid)["state"])]
+        if coupling == "isolated":
+            extra.append(solve_milp(grid, net=net)["best"].state)
+        for state in feasible_states(grid, extra, seed=index or 0):
+            result = grid.evaluate(state)
+            bound = loss_bound(grid, net, state)
+            assert bound <= result.losses_kw + 1e-9, (scenario.name, state, bound, result.losses_kw)
+            checked, bound_total, loss_total = checked + 1, bound_total + bound, loss_total + result.losses_kw
+    grid.set_scenario(Scenario())
+    assert checked >= 10 and bound_total > 0.2 * loss_total  # a bound that bites, not zero
+
+
+@pytest.mark.parametrize("der_rating,expected", [("per_phase", 5245.0), ("total", 5525.0)])
+def test_ieee123_isolated_optimum_unchanged_by_the_loss_bound(der_rating, expected):
+    grid = RestorationGrid("ieee123", coupling="isolated", der_rating=der_rating)
+    found = solve_milp(grid)  # the optima proven before the loss bound (same code, bound rows left out)
+    assert found["status"] == "optimal" and found["cuts_consistent"]
+    assert found["best"].restored_weighted == pytest.approx(expected)
+    assert found["upper_bound_weighted"] == pytest.approx(expected, rel=1e-4)

@@ -58,8 +58,9 @@ tracking:
                        #   the end retries this long, then writes everything to <run dir>/fallback/mlflow.db
   log_checkpoints: false   # upload checkpoints/ and the replay buffers (MBs per run) to the store too
 
-report:
-  feeders: [ieee13]    # MLflow experiments (one per feeder) summarised by task=report
+report:                # task=report: Table I, figures and report.csv from the MLflow store (tracking.uri)
+  feeders: [ieee13, ieee123, ieee8500]   # MLflow experiments (one per feeder); Table I rows of absent ones show as missing
+  dir: null            # the report folder (report.md, report.csv, PNGs); null = the Hydra run directory
 
 feeders:
   root: null         # folder holding 13Bus/ 123Bus/ 8500-Node/; null = $MARL_RESTORE_FEEDERS or the user cache

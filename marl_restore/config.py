@@ -157,7 +157,8 @@ class TrackingConfig:
 
 @dataclass
 class ReportConfig:
-    feeders: list[str] = MISSING
+    feeders: list[str] = MISSING  # MLflow experiments (one per feeder) task=report reads
+    dir: Optional[str] = MISSING  # the report folder; None = the Hydra run directory
 
 
 @dataclass

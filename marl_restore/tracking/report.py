@@ -1,50 +1,70 @@
-"""Summary table rebuilt from the MLflow store: medians over seeds per experiment (Table I style).
+"""``task=report``: the paper's Table I, training curves and execution results, rebuilt from any MLflow
+store into a report folder (``report.dir``, default the Hydra run directory).
 
-    python -m marl_restore task=report report.feeders=[ieee13]
+    python -m marl_restore task=report tracking.uri=sqlite:///$PWD/mlflow.db report.dir=docs/results
 
-Only FINISHED runs count (their ``final/*`` metrics). A RUNNING run is listed apart: still running
+The folder holds ``report.md`` (Table I beside the paper's values, the optimum and a greedy baseline
+per case, how each experiment trained), ``report.csv`` (every number of it, long format),
+``training_<feeder>.png`` (cumulative reward per episode over seeds), ``execution_<feeder>.png``
+(restored kW per step) and ``map_<feeder>.png`` (the feeder map of a final state).
+
+Runs are grouped by MLflow experiment (feeder), run name (the config's ``experiment_name``) and seed;
+of several FINISHED runs of one seed the latest counts. A RUNNING run is listed apart: still running
 when the process its ``host``/``pid``/``pid_started`` tags name is alive on this host, skipped as
 stale when it is gone (a SIGKILLed run stays RUNNING: MLflow cannot end it), and "elsewhere" when it
-ran on another host, where this process cannot tell.
+ran on another host, where this process cannot tell. The greedy baseline is computed here, per case
+(the feeder settings of the feeder's runs), and timed on this machine.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
-import statistics
+import tempfile
+import time
+from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 
 from ..config import Config
-from .store import check_store, process_alive, tracking_uri
+from ..errors import ConfigError
+from ..results import run_dir
+from . import table
+from .store import check_store, process_alive, store_calls, tracking_uri, uri_key
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("restored_pct_of_generation", "episodes", "optimality_gap", "episodes_to_converge", "violations_train",
-           "violations_eval", "train_seconds", "solution_seconds")
+
+def open_store(cfg: Config) -> tuple[str, MlflowClient]:
+    """The store to read, or a ConfigError: a sqlite file that does not exist is not created."""
+    uri = tracking_uri(cfg)
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
+        raise ConfigError(f"{uri_key(cfg)}: no MLflow store at {uri.removeprefix('sqlite:///')}")
+    check_store(cfg)
+    return uri, MlflowClient(tracking_uri=uri)
 
 
-def summarize(client: MlflowClient, feeder: str) -> list[dict]:
-    experiment = client.get_experiment_by_name(feeder)
-    if experiment is None:
-        return []
-    runs = client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=5000)
-    by_name: dict[str, list] = {}
-    for run in runs:
-        by_name.setdefault(run.info.run_name, []).append(run)
-    rows = []
-    for name, group in sorted(by_name.items()):
-        row = {"feeder": feeder, "experiment": name, "runs": len(group),
-               "seeds": sorted({r.data.tags.get("seed") for r in group})}
-        for col in COLUMNS:
-            values = [r.data.metrics[f"final/{col}"] for r in group if f"final/{col}" in r.data.metrics]
-            row[col] = statistics.median(values) if values else None
-            row[f"{col}_min"] = min(values) if values else None
-            row[f"{col}_max"] = max(values) if values else None
-        # A run that never reached the target gap has no episodes_to_converge.
-        row["converged_runs"] = sum("final/episodes_to_converge" in r.data.metrics for r in group)
-        rows.append(row)
-    return rows
+def finished_runs(client: MlflowClient, feeders: list[str]) -> tuple[list[table.RunRecord], int]:
+    """The FINISHED runs of the feeders' experiments, the latest per (feeder, run name, seed), and how
+    many older ones that left out."""
+    latest: dict[tuple, table.RunRecord] = {}
+    total = 0
+    for feeder in feeders:
+        experiment = client.get_experiment_by_name(feeder)
+        if experiment is None:
+            continue
+        for run in client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=50000):
+            tags = run.data.tags
+            seed = int(tags["seed"]) if tags.get("seed", "").isdigit() else -1
+            metrics = {k.removeprefix("final/"): v for k, v in run.data.metrics.items() if k.startswith("final/")}
+            record = table.RunRecord(run.info.run_id, feeder, run.info.run_name, seed, run.info.start_time,
+                                     metrics, dict(tags))
+            total += 1
+            key = (feeder, record.experiment, seed)
+            if key not in latest or record.start_time > latest[key].start_time:
+                latest[key] = record
+    return list(latest.values()), total - len(latest)
 
 
 def unfinished(client: MlflowClient, feeder: str) -> dict[str, list[str]]:
@@ -59,37 +79,229 @@ def unfinished(client: MlflowClient, feeder: str) -> dict[str, list[str]]:
     return out
 
 
-def format_table(rows: list[dict]) -> str:
-    """Medians, with [min, max] over seeds where it matters."""
-    head = ("| experiment | runs | episodes | restored % | gap | episodes to converge | violations train/eval "
-            "| train s | solution s |")
-    lines = [head, "|" + "---|" * 9]
-    for r in rows:
-        def f(key, fmt, spread=False):
-            if r[key] is None:
-                return "n/a"
-            text = format(r[key], fmt)
-            return f"{text} [{r[key + '_min']:{fmt}}, {r[key + '_max']:{fmt}}]" if spread and r["runs"] > 1 else text
-        lines.append(f"| {r['experiment']} | {r['runs']} | {f('episodes', '.0f')} | "
-                     f"{f('restored_pct_of_generation', '.2f', True)} | {f('optimality_gap', '.4f', True)} | "
-                     f"{f('episodes_to_converge', '.0f')} ({r['converged_runs']}/{r['runs']}) | "
-                     f"{f('violations_train', '.0f', True)}/{f('violations_eval', '.0f')} | "
-                     f"{f('train_seconds', '.1f', True)} | {f('solution_seconds', '.4f', True)} |")
-    return "\n".join(lines)
+def run_file(client: MlflowClient, run_id: str, name: str, folder: Path) -> Path | None:
+    """A run's artifact downloaded into ``folder/<run_id>/``; None when the run has none by that name."""
+    try:
+        return Path(client.download_artifacts(run_id, name, str(folder / run_id)))
+    except Exception:  # MLflow raises several types for an absent artifact
+        return None
+
+
+def run_results(client: MlflowClient, run_id: str, folder: Path) -> dict | None:
+    path = run_file(client, run_id, "results.json", folder)
+    try:
+        return json.loads(path.read_text()) if path else None
+    except (OSError, ValueError):
+        return None
+
+
+def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: Path):
+    """The grid a run trained on (its logged config's feeder section, this machine's feeder files);
+    None when the run logged no config."""
+    from ..grid import RestorationGrid
+    from ..policies.load import run_config
+
+    path = run_file(client, run.run_id, "config.yaml", folder)
+    if path is None:
+        return None
+    trained = run_config(path.parent)
+    return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=trained.feeder))
+
+
+def greedy_baseline(grid, optimum_weighted: float | None) -> tuple[dict, list[float]]:
+    """The centralized look-ahead greedy, planned and executed with a fresh OpenDSS check per state,
+    timed here; its numbers and the restored kW per step (step 0: post-outage)."""
+    from ..policies import execute_plan, greedy_plan
+
+    start = time.perf_counter()
+    plan = greedy_plan(grid)
+    result = execute_plan(grid, plan["sequence"], decision_seconds=plan["seconds"])
+    seconds = time.perf_counter() - start
+    numbers = {k: result[k] for k in ("restored_weighted", "restored_rated_kw", "restored_kw",
+                                      "restored_pct_of_generation", "steps", "rejected")}
+    numbers["gap"] = 1 - result["restored_weighted"] / optimum_weighted if optimum_weighted else None
+    numbers["seconds"] = seconds
+    post = grid.evaluate(grid.post_outage_state).restored_kw
+    return numbers, [post] + [s["restored_kw"] for s in result["sequence"]]
+
+
+def case_summary(runs: list[table.RunRecord], results: dict[str, dict | None]) -> dict:
+    """A feeder's case as its runs logged it: available generation, the optimum and its method."""
+    def mean(key):
+        values = [r.metrics[key] for r in runs if key in r.metrics]
+        return sum(values) / len(values) if values else None
+
+    kws = [float(r.tags["available_kw"]) for r in runs if r.tags.get("available_kw")]
+    methods = sorted({results[r.run_id].get("method") for r in runs if results.get(r.run_id)} - {None})
+    return {"available_kw": kws[0] if kws else None, "optimum_weighted": mean("optimum_weighted"),
+            "optimum_rated_kw": mean("optimum_rated_kw"), "optimum_pct_of_generation": mean("optimum_pct_of_generation"),
+            "method": ", ".join(methods) or None}
+
+
+def curves(client: MlflowClient, runs: list[table.RunRecord]) -> list[list[float]]:
+    """Each run's ``train/return`` per episode (the cumulative reward of the episode)."""
+    out = []
+    for run in sorted(runs, key=lambda r: r.seed):
+        history = sorted(client.get_metric_history(run.run_id, "train/return"), key=lambda m: m.step)
+        if history:
+            out.append([m.value for m in history])
+    return out
+
+
+def feeder_figures(client, feeder: str, groups: dict[tuple[str, str], list[table.RunRecord]],
+                   results: dict, case: dict, grid, greedy_steps: list[float] | None, out: Path) -> list[Path]:
+    """Training curves, execution per step and the map of the masked multi-agent final state."""
+    from ..viz.report_figures import execution_plot, training_curves
+
+    cells = [(m, s, groups.get((feeder, table.experiment_name(feeder, m, s)), [])) for m, s in ((True, False),
+             (False, False), (True, True), (False, True))]
+    panels = {"multi-agent": {}, "single agent": {}}
+    for masked, single, runs in cells:
+        panels["single agent" if single else "multi-agent"][masked] = curves(client, runs)
+    paths = [training_curves(panels, out / f"training_{feeder}.png", f"{feeder}: cumulative reward per episode")]
+    post = grid.evaluate(grid.post_outage_state).restored_kw if grid is not None else 0.0
+    series, finals = {}, {}
+    for masked, single, runs in cells:
+        if not runs:
+            continue
+        rep = table.representative(runs)
+        res = results.get(rep.run_id) or {}
+        if res.get("sequence"):
+            label = f"{'single' if single else 'multi'}-agent, {'with' if masked else 'without'} mask (seed {rep.seed})"
+            series[label] = [post] + [s["restored_kw"] for s in res["sequence"]]
+            finals.setdefault("map", (rep, res))
+    if greedy_steps:
+        series["greedy (centralized)"] = greedy_steps
+    if series and case.get("available_kw"):
+        paths.append(execution_plot(series, case["available_kw"], case.get("optimum_rated_kw"),
+                                    out / f"execution_{feeder}.png", f"{feeder}: restored load per step (OpenDSS)"))
+    if grid is not None and "map" in finals:
+        paths.append(final_map(grid, *finals["map"], out / f"map_{feeder}.png"))
+    return paths
+
+
+def final_map(grid, run: table.RunRecord, results: dict, path: Path) -> Path:
+    from ..viz.maps import draw_feeder_map
+
+    closed = set(results.get("closed_breakers", []))
+    state = tuple(int(b in closed) for b in grid.breaker_names)
+    title = (f"{run.feeder}: final state of {run.experiment} (seed {run.seed}), "
+             f"{results.get('restored_rated_kw', 0):.0f} kW rated restored (bold: energized)")
+    return draw_feeder_map(grid, state, path, title=title)
+
+
+def markdown(cfg: Config, uri: str, rows: dict, cases: dict, figures: list[Path], notes: list[str]) -> str:
+    feeders = cfg.report.feeders
+    others = [f"- `{f}/{e}`: {r['runs']} run(s), gap {table.cell(r['stats']['optimality_gap'], 2, 100.0)} %"
+              for (f, e), r in sorted(rows.items()) if (f, e) not in
+              {(c[0], table.experiment_name(*c)) for c in table.table1_cells(feeders)}]
+    parts = [f"# Table I reproduced from an MLflow store\n\nStore: `{uri}`; FINISHED runs only, the latest per "
+             "experiment and seed; mean ± sample standard deviation over seeds.\n",
+             "## Table I: solution time and restored load\n", table.table1_markdown(rows, feeders), "",
+             table.CONVERGENCE, "", REPORT_TERMS, "## Optimum and greedy baseline per case\n",
+             table.cases_markdown(cases, feeders), "", GREEDY_TERMS, "## Training\n",
+             table.training_markdown(rows, feeders), "", "## Figures\n"]
+    parts += [f"![{p.stem}]({p.name})\n" for p in figures] or ["No figures: no Table I runs in the store.\n"]
+    if others:
+        parts += ["## Other experiments in the store (not in Table I)\n", *others, ""]
+    if notes:
+        parts += ["## Notes\n", *[f"- {n}" for n in notes], ""]
+    return "\n".join(parts) + "\n"
+
+
+REPORT_TERMS = (
+    "**Solution time**: the decentralized execution of the trained policy with a fresh OpenDSS solve before "
+    "each joint action, median over `train.solution_repeats` timings (MLflow `final/solution_seconds`). "
+    "**Restored, % of generation**: rated kW of the energized loads over the available DER kW "
+    "(`final/restored_pct_of_generation`); the paper's column is its restored power over the available "
+    "power. **Restored weighted**: rated kW times each load's priority weight, the objective. **Gap**: "
+    "1 − restored weighted / optimum weighted (`final/optimality_gap`). The paper's values are copied from "
+    "its Table I; it reports no weighted load, optimum or baseline.\n")
+
+GREEDY_TERMS = (
+    "The optimum is what the training runs logged (`final/optimum_*`) with its method: enumeration is "
+    "exhaustive over breaker states; a MILP answer is within its MIP gap and re-checked in OpenDSS. The greedy "
+    "baseline (`marl_restore/policies/greedy.py`, centralized look-ahead) is computed by this report on the "
+    "same case, each state checked in OpenDSS before it is switched to; its time is planning plus the checked "
+    "execution, measured on the machine that wrote the report.\n")
+
+
+def write_csv(rows: list[dict], path: Path) -> Path:
+    import csv
+
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["feeder", "experiment", "seed", "quantity", "statistic", "value"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, folder: Path, out: Path):
+    """Per feeder with runs: its case (optimum, greedy), figures and notes."""
+    cases, figures, notes = {}, [], []
+    names = {(f, table.experiment_name(f, m, s)) for f, m, s in table.table1_cells(cfg.report.feeders)}
+    for feeder in cfg.report.feeders:
+        runs = [r for key, rs in groups.items() if key[0] == feeder for r in rs]
+        if not runs:
+            continue
+        case = cases[feeder] = case_summary(runs, results)
+        in_table = [r for key, rs in groups.items() if key in names and key[0] == feeder for r in rs]
+        if not in_table:
+            continue
+        source = table.representative(in_table)
+        grid = case_grid(cfg, client, source, folder)
+        greedy_steps = None
+        if grid is None:
+            notes.append(f"{feeder}: run {source.run_id} logged no config.yaml: no greedy baseline, no map")
+        else:
+            case["greedy"], greedy_steps = greedy_baseline(grid, case["optimum_weighted"])
+        figures += feeder_figures(client, feeder, groups, results, case, grid, greedy_steps, out)
+    return cases, figures, notes
+
+
+def flat(row: dict) -> dict:
+    """An experiment's row for results.json: counts and the mean (and sd) of every quantity."""
+    out = {k: row[k] for k in ("feeder", "experiment", "runs", "seeds", "converged", "run_ids")}
+    for q, s in row["stats"].items():
+        out[q] = s["mean"] if s else None
+        out[f"{q}_sd"] = s["sd"] if s else None
+    return out
 
 
 def report_task(cfg: Config) -> dict:
-    uri = tracking_uri(cfg)
-    check_store(cfg)
-    client = MlflowClient(tracking_uri=uri)
-    rows = [row for feeder in cfg.report.feeders for row in summarize(client, feeder)]
-    log.info("medians over seeds (finished runs only):")
-    log.info(format_table(rows))
-    runs = {k: [r for feeder in cfg.report.feeders for r in unfinished(client, feeder)[k]]
-            for k in ("running", "stale", "elsewhere")}
+    uri, client = open_store(cfg)
+    feeders = cfg.report.feeders
+    with store_calls(cfg.tracking.timeout):
+        runs, superseded = finished_runs(client, feeders)
+        if not runs:
+            raise ConfigError(f"{uri_key(cfg)}: the MLflow store {uri} holds no FINISHED training run in the "
+                              f"experiment(s) {', '.join(feeders)} (report.feeders)")
+        groups: dict[tuple[str, str], list[table.RunRecord]] = {}
+        for run in runs:
+            groups.setdefault((run.feeder, run.experiment), []).append(run)
+        rows = {key: table.summarize(*key, rs) for key, rs in groups.items()}
+        out = Path(cfg.report.dir) if cfg.report.dir else run_dir()
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="marl_restore_report_") as tmp:
+            results = {r.run_id: run_results(client, r.run_id, Path(tmp)) for r in runs}
+            cases, figures, notes = build_cases(cfg, client, groups, results, Path(tmp), out)
+        pending = {k: [r for feeder in feeders for r in unfinished(client, feeder)[k]]
+                   for k in ("running", "stale", "elsewhere")}
+    if superseded:
+        notes.append(f"{superseded} older FINISHED run(s) of an experiment and seed left out (the latest counts)")
     for key, text in (("running", "still running (process alive), not counted"),
                       ("stale", "skipped: RUNNING but their process is gone (killed)"),
                       ("elsewhere", "RUNNING on another host (cannot tell if alive), not counted")):
-        if runs[key]:
-            log.info(f"{len(runs[key])} run(s) {text}: {', '.join(runs[key])}")
-    return {"task": "report", "tracking_uri": uri, "rows": rows, **runs, "status": "complete"}
+        if pending[key]:
+            notes.append(f"{len(pending[key])} run(s) {text}: {', '.join(pending[key])}")
+    (out / "report.md").write_text(markdown(cfg, uri, rows, cases, figures, notes))
+    write_csv(table.csv_rows(rows, runs, cases, feeders), out / "report.csv")
+    missing = [table.experiment_name(*c) for c in table.table1_cells(feeders) if (c[0], table.experiment_name(*c))
+               not in rows]
+    for note in notes:
+        log.info(note)
+    log.info(f"report: {out / 'report.md'} ({len(runs)} runs, {len(rows)} experiments, {len(missing)} of "
+             f"{4 * len(feeders)} Table I experiments missing, {len(figures)} figures)")
+    return {"task": "report", "tracking_uri": uri, "dir": str(out), "rows": [flat(r) for r in rows.values()],
+            "missing": missing, "cases": cases, "figures": [p.name for p in figures], **pending,
+            "status": "complete"}

@@ -1,30 +1,126 @@
-"""task=report: the summary table rebuilt from a real MLflow store (sqlite in a temp dir)."""
+"""task=report on a real short sweep (IEEE13 masked and unmasked, two seeds, a few episodes) in a temporary
+sqlite store: Table I and report.csv against the runs' own results, the figures, missing experiments,
+and a store without runs as one error line."""
 
+import csv
 import json
 import os
+import statistics
 import subprocess
 import sys
 
-from mlflow.tracking import MlflowClient
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
 
-from marl_restore.tracking.report import format_table, summarize
+from marl_restore.config import compose
+from marl_restore.tracking.report import report_task
+
+EXPERIMENTS = ("ieee13_masked", "ieee13_unmasked")
 
 
-def test_report_rebuilds_the_run_from_the_store(tmp_path):
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
-    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
-    for seed in (0, 1):
-        proc = subprocess.run([sys.executable, "-m", "marl_restore", "+experiment=ieee13_masked", "train.episodes=10",
-                               f"seed={seed}", f"hydra.run.dir={tmp_path}/run{seed}", f"tracking.uri={uri}",
-                               "train.progress=false"], cwd=tmp_path, env=env, capture_output=True, text=True,
-                              timeout=600)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-    results = [json.loads((tmp_path / f"run{seed}" / "results.json").read_text()) for seed in (0, 1)]
-    (row,) = summarize(MlflowClient(tracking_uri=uri), "ieee13")
-    gaps = sorted(r["optimality_gap"] for r in results)
-    assert row["experiment"] == "ieee13_masked" and row["runs"] == 2 and row["seeds"] == ["0", "1"]
-    assert row["episodes"] == 10
-    assert (row["optimality_gap_min"], row["optimality_gap_max"]) == (gaps[0], gaps[1])
-    assert abs(row["optimality_gap"] - sum(gaps) / 2) < 1e-12  # the median of two
-    table = format_table([row])
-    assert "| ieee13_masked | 2 | 10 |" in table and f"[{gaps[0]:.4f}, {gaps[1]:.4f}]" in table
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    """Four training runs as one Hydra multirun into one store, then the report (in-process)."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    uri = f"sqlite:///{tmp}/mlflow.db"
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp / "cache")}
+    proc = subprocess.run([sys.executable, "-m", "marl_restore", "-m", f"+experiment={','.join(EXPERIMENTS)}",
+                           "seed=0,1", "train.episodes=6", "train.eval_every=3", "train.target_gap=0.3",
+                           "train.solution_repeats=1", "train.progress=false", f"tracking.uri={uri}",
+                           f"hydra.sweep.dir={tmp}/multirun"], cwd=tmp, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = [json.loads(p.read_text()) for p in sorted((tmp / "multirun").glob("*/results.json"))]
+    assert sorted((r["experiment"], r["seed"]) for r in runs) == [(e, s) for e in EXPERIMENTS for s in (0, 1)]
+    out = report_task(compose([f"tracking.uri={uri}", "report.feeders=[ieee13,ieee123]",
+                               f"report.dir={tmp}/report"]))
+    return tmp, runs, out
+
+
+def table_line(md: str, feeder: str, mask: str, agents: str) -> list[str]:
+    (line,) = [x for x in md.splitlines() if x.startswith(f"| {feeder} | {mask} | {agents} |")]
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def mean_sd(values, digits, scale=1.0):
+    mean, sd = statistics.fmean(values), statistics.stdev(values)
+    return f"{scale * mean:.{digits}f} ± {scale * sd:.{digits}f}"
+
+
+def test_table_1_holds_the_runs_numbers_beside_the_paper(sweep):
+    tmp, runs, out = sweep
+    md = (tmp / "report" / "report.md").read_text()
+    for name, mask in (("ieee13_masked", "with"), ("ieee13_unmasked", "without")):
+        mine = [r for r in runs if r["experiment"] == name]
+        converged = sum(r["episodes_to_converge"] is not None for r in mine)
+        cells = table_line(md, "ieee13", mask, "multi")
+        expected = [mean_sd([r["solution_seconds"] for r in mine], 3),
+                    mean_sd([r["restored_pct_of_generation"] for r in mine], 2),
+                    mean_sd([r["restored_weighted"] for r in mine], 1)]
+        if converged == 0:
+            expected = [f"NC ({v})" for v in expected]
+        assert cells[3] == f"2 ({converged})"
+        assert [cells[4], cells[6], cells[8]] == expected
+        assert cells[5] == {"with": "0.30", "without": "0.35"}[mask] and cells[7] == "98.58"  # the paper's
+        assert cells[9] == f"{mine[0]['optimum_weighted']:.1f} ± 0.0"
+        gap = mean_sd([r["optimality_gap"] for r in mine], 2, 100.0)
+        assert cells[10] == (gap if converged else f"NC ({gap})")
+        (row,) = [r for r in out["rows"] if r["experiment"] == name]
+        assert row["seeds"] == [0, 1] and row["converged"] == converged
+    # experiments the store lacks are missing, never numbers; the paper's values stay beside them
+    single = table_line(md, "ieee13", "with", "single")
+    assert single[3] == "missing (`ieee13_single_masked`)" and single[4] == "missing" and single[5] == "0.41"
+    assert table_line(md, "ieee123", "without", "multi")[4:6] == ["missing", "NC"]
+    assert "ieee8500" not in md  # not asked for
+    assert len(out["missing"]) == 6 and "ieee13_single_unmasked" in out["missing"]
+    assert "A run **converged** when" in md
+
+
+def test_the_csv_holds_every_number_and_the_greedy_baseline(sweep):
+    tmp, runs, out = sweep
+    rows = list(csv.DictReader((tmp / "report" / "report.csv").open()))
+    value = {(r["experiment"], r["seed"], r["quantity"], r["statistic"]): r["value"] for r in rows}
+    for run in runs:
+        for q in ("restored_weighted", "solution_seconds", "optimality_gap", "train_seconds"):
+            assert float(value[(run["experiment"], str(run["seed"]), q, "value")]) == pytest.approx(run[q], rel=1e-12)
+    gaps = [r["optimality_gap"] for r in runs if r["experiment"] == "ieee13_masked"]
+    assert float(value[("ieee13_masked", "", "optimality_gap", "mean")]) == pytest.approx(statistics.fmean(gaps))
+    assert float(value[("ieee13_masked", "", "optimality_gap", "min")]) == pytest.approx(min(gaps))
+    assert value[("ieee13_single_masked", "", "status", "missing")] == ""
+    assert not [r for r in rows if r["experiment"] == "ieee13_single_masked" and r["statistic"] in ("value", "mean")]
+    assert value[("ieee123_unmasked", "", "restored_pct_of_generation", "paper")] == "NC"
+    greedy = out["cases"]["ieee13"]["greedy"]
+    assert 0 < greedy["restored_weighted"] <= runs[0]["optimum_weighted"] + 1e-6 and greedy["seconds"] > 0
+    assert float(value[("greedy", "", "restored_weighted", "value")]) == pytest.approx(greedy["restored_weighted"])
+    assert greedy["gap"] == pytest.approx(1 - greedy["restored_weighted"] / runs[0]["optimum_weighted"])
+    md = (tmp / "report" / "report.md").read_text()
+    assert f"| ieee13 | 2600 | {runs[0]['optimum_weighted']:.1f} |" in md and f"{100 * greedy['gap']:.2f}" in md
+
+
+def test_the_figures_are_real_images(sweep):
+    tmp, _, out = sweep
+    assert out["figures"] == ["training_ieee13.png", "execution_ieee13.png", "map_ieee13.png"]
+    md = (tmp / "report" / "report.md").read_text()
+    for name in out["figures"]:
+        image = mpimg.imread(tmp / "report" / name)
+        assert image.shape[0] > 300 and image.shape[1] > 500, name
+        colours = np.unique((image[..., :3] * 255).astype(int).reshape(-1, 3), axis=0)
+        assert len(colours) > 50 and image[..., :3].std() > 0.05, name  # lines and fills, not a blank canvas
+        assert f"]({name})" in md
+
+
+def test_a_store_without_runs_is_one_error_line(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/empty.db"
+    MlflowClient(tracking_uri=uri).search_experiments()  # a store with its tables and no runs
+    proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=report", f"tracking.uri={uri}",
+                           f"report.dir={tmp_path}/report", f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-2000:]
+    assert proc.stderr.startswith("error: tracking.uri: ") and "holds no FINISHED training run" in proc.stderr
+    assert not (tmp_path / "report").exists()
+    with pytest.raises(Exception, match="no MLflow store at"):  # an absent file is not created
+        report_task(compose([f"tracking.uri=sqlite:///{tmp_path}/absent.db", f"report.dir={tmp_path}/r"]))
+    assert not (tmp_path / "absent.db").exists()

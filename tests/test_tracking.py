@@ -56,7 +56,7 @@ def test_report_skips_running_runs_whose_process_is_gone(tmp_path):
     for tracker in (live, reused, elsewhere):
         tracker.flush()
 
-    out = report_task(cfg)
+    out = report_task(compose([f"tracking.uri={uri}", f"report.dir={tmp_path}/report"]))
     assert [(r["experiment"], r["runs"], r["optimality_gap"]) for r in out["rows"]] == [("done", 1, 0.25)]
     assert out["running"] == [live.run_id] and out["elsewhere"] == [elsewhere.run_id]
     assert sorted(out["stale"]) == sorted([killed, reused.run_id])

@@ -26,7 +26,7 @@ def sweep(tmp_path_factory):
     uri = f"sqlite:///{tmp}/mlflow.db"
     env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp / "cache")}
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "-m", f"+experiment={','.join(EXPERIMENTS)}",
-                           "seed=0,1", "train.episodes=6", "train.eval_every=3", "train.target_gap=0.3",
+                           "seed=0,1", "train.episodes=6", "train.eval_every=3", "train.target_gap=0.8",
                            "train.solution_repeats=1", "train.progress=false", f"tracking.uri={uri}",
                            f"hydra.sweep.dir={tmp}/multirun"], cwd=tmp, env=env, capture_output=True, text=True,
                           timeout=300)
@@ -77,6 +77,23 @@ def test_table_1_holds_the_runs_numbers_beside_the_paper(sweep):
     assert "A run **converged** when" in md
 
 
+def test_nc_when_no_seed_converged():
+    from marl_restore.tracking import table
+
+    runs = [table.RunRecord(f"r{s}", "ieee123", "ieee123_unmasked", s, s, {"solution_seconds": 1.0 + s,
+            "restored_pct_of_generation": 90.0 + 2 * s, "restored_weighted": 100.0, "optimum_weighted": 120.0,
+            "optimality_gap": 1 / 6}, {}) for s in (0, 1, 2)]
+    rows = {("ieee123", "ieee123_unmasked"): table.summarize("ieee123", "ieee123_unmasked", runs)}
+    md = table.table1_markdown(rows, ["ieee123"])
+    cells = table_line(md, "ieee123", "without", "multi")
+    assert cells[3:11] == ["3 (0)", "NC (2.000 ± 1.000)", "NC", "NC (92.00 ± 2.00)", "NC", "NC (100.0 ± 0.0)",
+                           "120.0 ± 0.0", "NC (16.67 ± 0.00)"]
+    runs[1].metrics["episodes_to_converge"] = 40.0  # one converged seed: the numbers stand
+    rows = {("ieee123", "ieee123_unmasked"): table.summarize("ieee123", "ieee123_unmasked", runs)}
+    cells = table_line(table.table1_markdown(rows, ["ieee123"]), "ieee123", "without", "multi")
+    assert cells[3:5] == ["3 (1)", "2.000 ± 1.000"]
+
+
 def test_the_csv_holds_every_number_and_the_greedy_baseline(sweep):
     tmp, runs, out = sweep
     rows = list(csv.DictReader((tmp / "report" / "report.csv").open()))
@@ -111,10 +128,8 @@ def test_the_figures_are_real_images(sweep):
 
 
 def test_a_store_without_runs_is_one_error_line(tmp_path):
-    from mlflow.tracking import MlflowClient
-
+    (tmp_path / "empty.db").touch()  # an empty sqlite file: the start-up check gives it MLflow's tables, no runs
     uri = f"sqlite:///{tmp_path}/empty.db"
-    MlflowClient(tracking_uri=uri).search_experiments()  # a store with its tables and no runs
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=report", f"tracking.uri={uri}",
                            f"report.dir={tmp_path}/report", f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120)

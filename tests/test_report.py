@@ -45,7 +45,8 @@ def table_line(md: str, feeder: str, mask: str, agents: str) -> list[str]:
 
 def mean_sd(values, digits, scale=1.0):
     mean, sd = statistics.fmean(values), statistics.stdev(values)
-    return f"{scale * mean:.{digits}f} ± {scale * sd:.{digits}f}"
+    text = f"{scale * mean:.{digits}f}"
+    return text if min(values) == max(values) else f"{text} ± {scale * sd:.{digits}f}"
 
 
 def test_table_1_holds_the_runs_numbers_beside_the_paper(sweep):
@@ -63,7 +64,7 @@ def test_table_1_holds_the_runs_numbers_beside_the_paper(sweep):
         assert cells[3] == f"2 ({converged})"
         assert [cells[4], cells[6], cells[8]] == expected
         assert cells[5] == {"with": "0.30", "without": "0.35"}[mask] and cells[7] == "98.58"  # the paper's
-        assert cells[9] == f"{mine[0]['optimum_weighted']:.1f} ± 0.0"
+        assert cells[9] == f"{mine[0]['optimum_weighted']:.1f}"  # the same for every seed
         gap = mean_sd([r["optimality_gap"] for r in mine], 2, 100.0)
         assert cells[10] == (gap if converged else f"NC ({gap})")
         (row,) = [r for r in out["rows"] if r["experiment"] == name]
@@ -86,8 +87,8 @@ def test_nc_when_no_seed_converged():
     rows = {("ieee123", "ieee123_unmasked"): table.summarize("ieee123", "ieee123_unmasked", runs)}
     md = table.table1_markdown(rows, ["ieee123"])
     cells = table_line(md, "ieee123", "without", "multi")
-    assert cells[3:11] == ["3 (0)", "NC (2.000 ± 1.000)", "NC", "NC (92.00 ± 2.00)", "NC", "NC (100.0 ± 0.0)",
-                           "120.0 ± 0.0", "NC (16.67 ± 0.00)"]
+    assert cells[3:11] == ["3 (0)", "NC (2.000 ± 1.000)", "NC", "NC (92.00 ± 2.00)", "NC", "NC (100.0)", "120.0",
+                           "NC (16.67)"]
     runs[1].metrics["episodes_to_converge"] = 40.0  # one converged seed: the numbers stand
     rows = {("ieee123", "ieee123_unmasked"): table.summarize("ieee123", "ieee123_unmasked", runs)}
     cells = table_line(table.table1_markdown(rows, ["ieee123"]), "ieee123", "without", "multi")

@@ -59,7 +59,7 @@ def finished_runs(client: MlflowClient, feeders: list[str]) -> tuple[list[table.
             seed = int(tags["seed"]) if tags.get("seed", "").isdigit() else -1
             metrics = {k.removeprefix("final/"): v for k, v in run.data.metrics.items() if k.startswith("final/")}
             record = table.RunRecord(run.info.run_id, feeder, run.info.run_name, seed, run.info.start_time,
-                                     metrics, dict(tags))
+                                     metrics, dict(tags), dict(run.data.params))
             total += 1
             key = (feeder, record.experiment, seed)
             if key not in latest or record.start_time > latest[key].start_time:
@@ -190,7 +190,8 @@ def final_map(grid, run: table.RunRecord, results: dict, path: Path) -> Path:
     return draw_feeder_map(grid, state, path, title=title)
 
 
-def markdown(cfg: Config, uri: str, rows: dict, cases: dict, figures: list[Path], notes: list[str]) -> str:
+def markdown(cfg: Config, uri: str, runs: list, rows: dict, cases: dict, figures: list[Path],
+             notes: list[str]) -> str:
     feeders = cfg.report.feeders
     others = [f"- `{f}/{e}`: {r['runs']} run(s), gap {table.cell(r['stats']['optimality_gap'], 2, 100.0)} %"
               for (f, e), r in sorted(rows.items()) if (f, e) not in
@@ -198,8 +199,9 @@ def markdown(cfg: Config, uri: str, rows: dict, cases: dict, figures: list[Path]
     parts = [f"# Table I reproduced from an MLflow store\n\nStore: `{uri}`; FINISHED runs only, the latest per "
              "experiment and seed; mean ± sample standard deviation over seeds.\n",
              "## Table I: solution time and restored load\n", table.table1_markdown(rows, feeders), "",
-             table.CONVERGENCE, "", REPORT_TERMS, "## Optimum and greedy baseline per case\n",
-             table.cases_markdown(cases, feeders), "", GREEDY_TERMS, "## Training\n",
+             table.convergence_text(runs), "", REPORT_TERMS, "## Optimum and greedy baseline per case\n",
+             table.cases_markdown(cases, feeders), "", GREEDY_TERMS,
+             *[f"- {n}" for n in table.paper_notes(cases)], "", "## Training\n",
              table.training_markdown(rows, feeders), "", "## Figures\n"]
     parts += [f"![{p.stem}]({p.name})\n" for p in figures] or ["No figures: no Table I runs in the store.\n"]
     if others:
@@ -294,7 +296,7 @@ def report_task(cfg: Config) -> dict:
                       ("elsewhere", "RUNNING on another host (cannot tell if alive), not counted")):
         if pending[key]:
             notes.append(f"{len(pending[key])} run(s) {text}: {', '.join(pending[key])}")
-    (out / "report.md").write_text(markdown(cfg, uri, rows, cases, figures, notes))
+    (out / "report.md").write_text(markdown(cfg, uri, runs, rows, cases, figures, notes))
     write_csv(table.csv_rows(rows, runs, cases, feeders), out / "report.csv")
     missing = [table.experiment_name(*c) for c in table.table1_cells(feeders) if (c[0], table.experiment_name(*c))
                not in rows]

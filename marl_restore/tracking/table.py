@@ -26,12 +26,17 @@ QUANTITIES = ("solution_seconds", "restored_pct_of_generation", "restored_weight
               "episodes", "episodes_to_converge", "train_seconds", "violations_train", "violations_eval",
               "rejected_eval")
 
-CONVERGENCE = ("A run **converged** when, at one of its periodic greedy checks during training (every "
-               "`train.eval_every` episodes, the decentralized policy executed without exploration), it came "
-               "within `train.target_gap` of the optimum's weighted restored load with no rejected joint action "
-               "(MLflow metric `final/episodes_to_converge` logged). **NC**: no seed of the experiment converged; "
-               "its measured values still follow in parentheses. The paper's NC means its training curve did "
-               "not converge.")
+
+
+def convergence_text(runs: list["RunRecord"]) -> str:
+    """The report's definition of convergence, with the target gap(s) the runs trained with."""
+    gaps = sorted({r.params.get("train.target_gap", "?") for r in runs})
+    return ("A run **converged** when, at one of its periodic greedy checks during training (every "
+            "`train.eval_every` episodes, the decentralized policy executed without exploration), it came within "
+            f"`train.target_gap` (here {', '.join(gaps)}) of the optimum's weighted restored load with no rejected "
+            "joint action (MLflow metric `final/episodes_to_converge` logged). **NC**: no seed of the experiment "
+            "converged; its measured values still follow in parentheses. The paper's NC means its training curve "
+            "did not converge.")
 
 
 @dataclasses.dataclass
@@ -45,6 +50,7 @@ class RunRecord:
     start_time: int
     metrics: dict[str, float]  # final/<key> without the prefix
     tags: dict[str, str]
+    params: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def converged(self) -> bool:
@@ -84,10 +90,11 @@ def representative(runs: list[RunRecord]) -> RunRecord:
 
 
 def cell(s: dict | None, digits: int, scale: float = 1.0) -> str:
+    """mean ± sd over seeds; the mean alone when every seed gave the same value."""
     if s is None:
         return "n/a"
     mean = format(scale * s["mean"], f".{digits}f")
-    return mean if s["n"] == 1 else f"{mean} ± {scale * s['sd']:.{digits}f}"
+    return mean if s["min"] == s["max"] else f"{mean} ± {scale * s['sd']:.{digits}f}"
 
 
 def paper_cell(feeder: str, masked: bool, single: bool, index: int) -> str:
@@ -161,6 +168,19 @@ def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
                      f"{num(g, 'restored_weighted', 1)} | {num(g, 'restored_pct_of_generation', 2)} | "
                      f"{num(g, 'gap', 2, 100.0)} | {num(g, 'seconds', 3)} |")
     return "\n".join(lines)
+
+
+def paper_notes(cases: dict[str, dict]) -> list[str]:
+    """Where the paper restored more than our case's optimum allows: the cases differ."""
+    notes = []
+    for feeder, c in cases.items():
+        best = c.get("optimum_pct_of_generation")
+        paper = [v[1] for (f, _, _), v in PAPER.items() if f == feeder and v is not None]
+        if best is not None and paper and max(paper) > best + 0.005:
+            notes.append(f"{feeder}: the paper's {max(paper):.2f} % of generation exceeds this case's optimum "
+                         f"({best:.2f} %), so the cases differ (feeder model, loads, limits, weights); compare "
+                         "the gap to each one's own optimum, not the percentages.")
+    return notes
 
 
 def csv_rows(rows: dict[tuple[str, str], dict], runs: list[RunRecord], cases: dict[str, dict], feeders: list[str]) -> list[dict]:

@@ -12,6 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 MASK_COLOURS = {True: "tab:blue", False: "tab:orange"}
+SERIES = [("tab:blue", "-"), ("tab:orange", "--"), ("tab:green", "-."), ("tab:purple", (0, (1, 1))),
+          ("tab:brown", (0, (5, 1, 1, 1, 1, 1))), ("tab:olive", (0, (3, 3)))]  # red: the generation line
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -67,12 +69,12 @@ def execution_plot(series: dict[str, list[float]], available_kw: float, optimum_
     """Restored kW (OpenDSS) per execution step, step 0 the post-outage state, one line per policy (a dot
     where its sequence ends), against the available generation (and the optimum's rated load)."""
     fig, ax = plt.subplots(figsize=(7.5, 4))
-    styles = ["-", "--", "-.", ":"]
     steps = max(len(v) for v in series.values())
     for i, (label, values) in enumerate(series.items()):  # each level held to the last step, and one beyond
         held = list(values) + [values[-1]] * (steps + 1 - len(values))
-        ax.step(range(steps + 1), held, where="post", ls=styles[i % len(styles)], lw=1.5, label=label)
-        ax.plot(len(values) - 1, values[-1], "o", ms=4, color=ax.lines[-1].get_color())
+        colour, style = SERIES[i % len(SERIES)]
+        ax.step(range(steps + 1), held, where="post", color=colour, ls=style, lw=1.5, label=label)
+        ax.plot(len(values) - 1, values[-1], "o", ms=4, color=colour)
     ax.axhline(available_kw, color="tab:red", ls=":", lw=1.2, label=f"available generation {available_kw:.0f} kW")
     if optimum_rated_kw is not None:
         ax.axhline(optimum_rated_kw, color="k", ls="--", lw=0.8, label=f"optimum, rated {optimum_rated_kw:.0f} kW")

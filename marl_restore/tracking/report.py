@@ -96,16 +96,19 @@ def run_results(client: MlflowClient, run_id: str, folder: Path) -> dict | None:
 
 
 def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: Path):
-    """The grid a run trained on (its logged config's feeder section, this machine's feeder files);
-    None when the run logged no config."""
+    """(the grid a run trained on: its logged config's feeder section, this machine's feeder files; None
+    and why when the run's config is absent or unreadable)."""
     from ..grid import RestorationGrid
     from ..policies.load import run_config
 
     path = run_file(client, run.run_id, "config.yaml", folder)
     if path is None:
-        return None
-    trained = run_config(path.parent)
-    return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=trained.feeder))
+        return None, f"run {run.run_id} logged no config.yaml"
+    try:
+        trained = run_config(path.parent)
+    except ConfigError as exc:
+        return None, f"the config.yaml of run {run.run_id} does not fit today's schema ({exc})"
+    return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=trained.feeder)), None
 
 
 def greedy_baseline(grid, optimum_weighted: float | None) -> tuple[dict, list[float]]:
@@ -251,10 +254,10 @@ def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, 
         if not in_table:
             continue
         source = table.representative(in_table)
-        grid = case_grid(cfg, client, source, folder)
+        grid, why = case_grid(cfg, client, source, folder)
         greedy_steps = None
         if grid is None:
-            notes.append(f"{feeder}: run {source.run_id} logged no config.yaml: no greedy baseline, no map")
+            notes.append(f"{feeder}: {why}: no greedy baseline, no map")
         else:
             case["greedy"], greedy_steps = greedy_baseline(grid, case["optimum_weighted"])
         figures += feeder_figures(client, feeder, groups, results, case, grid, greedy_steps, out)
@@ -289,6 +292,7 @@ def report_task(cfg: Config) -> dict:
             cases, figures, notes = build_cases(cfg, client, groups, results, Path(tmp), out)
         pending = {k: [r for feeder in feeders for r in unfinished(client, feeder)[k]]
                    for k in ("running", "stale", "elsewhere")}
+    notes += table.config_differences(groups)
     if superseded:
         notes.append(f"{superseded} older FINISHED run(s) of an experiment and seed left out (the latest counts)")
     for key, text in (("running", "still running (process alive), not counted"),

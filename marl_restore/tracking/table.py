@@ -170,6 +170,23 @@ def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
     return "\n".join(lines)
 
 
+# params that do not change a run's numbers (where it logged, progress bars, where the feeder files lie)
+NOT_RESULTS = ("seed", "tracking.", "train.progress", "feeders.root", "train.checkpoint_every", "train.log_every")
+
+
+def config_differences(groups: dict[tuple[str, str], list[RunRecord]]) -> list[str]:
+    """Experiments whose counted runs trained with different configs (other than the seed)."""
+    notes = []
+    for (feeder, name), runs in sorted(groups.items()):
+        keys = sorted(k for k in {k for r in runs for k in r.params} if not k.startswith(NOT_RESULTS))
+        differ = {k: sorted({r.params.get(k, "(absent)") for r in runs}) for k in keys}
+        differ = {k: v for k, v in differ.items() if len(v) > 1}
+        if differ:
+            shown = "; ".join(f"{k}: {', '.join(v)}" for k, v in list(differ.items())[:5])
+            notes.append(f"{feeder}/{name}: its runs differ in {len(differ)} config key(s) besides the seed ({shown})")
+    return notes
+
+
 def paper_notes(cases: dict[str, dict]) -> list[str]:
     """Where the paper restored more than our case's optimum allows: the cases differ."""
     notes = []

@@ -164,17 +164,17 @@ def feeder_figures(client, feeder: str, groups: dict[tuple[str, str], list[table
     paths = [training_curves(panels, out / f"training_{feeder}.png", f"{feeder}: cumulative reward per episode")]
     post = grid.evaluate(grid.post_outage_state).restored_kw if grid is not None else 0.0
     series, finals = {}, {}
-    for masked, single, runs in cells:
+    for style, (masked, single, runs) in enumerate(cells):
         if not runs:
             continue
         rep = table.representative(runs)
         res = results.get(rep.run_id) or {}
         if res.get("sequence"):
             label = f"{'single' if single else 'multi'}-agent, {'with' if masked else 'without'} mask (seed {rep.seed})"
-            series[label] = [post] + [s["restored_kw"] for s in res["sequence"]]
+            series[label] = (style, [post] + [s["restored_kw"] for s in res["sequence"]])
             finals.setdefault("map", (rep, res))
     if greedy_steps:
-        series["greedy (centralized)"] = greedy_steps
+        series["greedy (centralized)"] = (len(cells), greedy_steps)
     if series and case.get("available_kw"):
         paths.append(execution_plot(series, case["available_kw"], case.get("optimum_rated_kw"),
                                     out / f"execution_{feeder}.png", f"{feeder}: restored load per step (OpenDSS)"))

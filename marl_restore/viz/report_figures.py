@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 MASK_COLOURS = {True: "tab:blue", False: "tab:orange"}
 SERIES = [("tab:blue", "-"), ("tab:orange", "--"), ("tab:green", "-."), ("tab:purple", (0, (1, 1))),
@@ -64,13 +65,14 @@ def training_curves(panels: dict[str, dict[bool, list[list[float]]]], path: Path
     return path
 
 
-def execution_plot(series: dict[str, list[float]], available_kw: float, optimum_rated_kw: float | None,
+def execution_plot(series: dict[str, tuple[int, list[float]]], available_kw: float, optimum_rated_kw: float | None,
                    path: Path, title: str) -> Path:
     """Restored kW (OpenDSS) per execution step, step 0 the post-outage state, one line per policy (a dot
-    where its sequence ends), against the available generation (and the optimum's rated load)."""
+    where its sequence ends; ``series``: label -> (style index, values), so a policy keeps its colour from
+    feeder to feeder), against the available generation (and the optimum's rated load)."""
     fig, ax = plt.subplots(figsize=(7.5, 4))
-    steps = max(len(v) for v in series.values())
-    for i, (label, values) in enumerate(series.items()):  # each level held to the last step, and one beyond
+    steps = max(len(v) for _, v in series.values())
+    for label, (i, values) in series.items():  # each level held to the last step, and one beyond
         held = list(values) + [values[-1]] * (steps + 1 - len(values))
         colour, style = SERIES[i % len(SERIES)]
         ax.step(range(steps + 1), held, where="post", color=colour, ls=style, lw=1.5, label=label)
@@ -81,6 +83,7 @@ def execution_plot(series: dict[str, list[float]], available_kw: float, optimum_
     ax.set_xlabel("step")
     ax.set_ylabel("restored load (kW)")
     ax.set_ylim(bottom=0)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right", fontsize=7)

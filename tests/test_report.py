@@ -5,6 +5,7 @@ and a store without runs as one error line."""
 import csv
 import json
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from marl_restore.config import compose
+from marl_restore.errors import ConfigError
 from marl_restore.tracking.report import report_task
 
 EXPERIMENTS = ("ieee13_masked", "ieee13_unmasked")
@@ -128,7 +130,7 @@ def test_the_figures_are_real_images(sweep):
         assert f"]({name})" in md
 
 
-def test_a_store_without_runs_is_one_error_line(tmp_path):
+def test_a_store_without_runs_or_unreachable_is_one_error_line(tmp_path):
     (tmp_path / "empty.db").touch()  # an empty sqlite file: the start-up check gives it MLflow's tables, no runs
     uri = f"sqlite:///{tmp_path}/empty.db"
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=report", f"tracking.uri={uri}",
@@ -137,6 +139,12 @@ def test_a_store_without_runs_is_one_error_line(tmp_path):
     assert proc.returncode == 2 and proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-2000:]
     assert proc.stderr.startswith("error: tracking.uri: ") and "holds no FINISHED training run" in proc.stderr
     assert not (tmp_path / "report").exists()
-    with pytest.raises(Exception, match="no MLflow store at"):  # an absent file is not created
+    with pytest.raises(ConfigError, match="^tracking.uri: no MLflow store at"):  # an absent file is not created
         report_task(compose([f"tracking.uri=sqlite:///{tmp_path}/absent.db", f"report.dir={tmp_path}/r"]))
     assert not (tmp_path / "absent.db").exists()
+    with socket.socket() as refused:
+        refused.bind(("127.0.0.1", 0))  # bound, not listening: connections are refused
+        uri = f"http://127.0.0.1:{refused.getsockname()[1]}"
+        with pytest.raises(ConfigError, match=f"^tracking.uri: the MLflow store {uri} does not answer"):
+            report_task(compose([f"tracking.uri={uri}", "tracking.timeout=1", f"report.dir={tmp_path}/r"]))
+    assert not (tmp_path / "r").exists()

@@ -98,6 +98,7 @@ class AgentConfig:
     k_max: int = number(ge=1)
     tau: float = number(gt=0, le=1)
     grad_clip: float = number(gt=0)
+    batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
 
     def check(self) -> str | None:
         if self.buffer_size < self.batch_size:

@@ -10,3 +10,5 @@ target_update: hard    # hard: copy every k_max optimizer steps (the paper) | so
 k_max: 100
 tau: 0.01              # soft update rate
 grad_clip: 10.0
+batched: true          # true: every agent's Q-network and target trained in one batched call (stacked, padded
+                       #   parameters, same steps as per agent); false: one DQNLoss per agent after another

@@ -63,11 +63,11 @@ def training(env, cfg: Config, episodes: int, max_seconds: float):
     that passes max_seconds. Returns the agents and the figures."""
     seed_everything(cfg.seed)
     env.cache_clear()
-    agents, _, collector = make_learner(env, cfg, episodes)
+    agents, _, collector, batched = make_learner(env, cfg, episodes)
     frames = done = updates = 0
     before, start = solves(env), time.perf_counter()
     for batch in collector:
-        losses = learn_from(batch, agents, cfg.train, env.penalty)
+        losses = learn_from(batch, agents, cfg.train, env.penalty, batched)
         frames, done = frames + batch.numel(), done + 1
         updates += cfg.train.updates_per_episode if losses else 0
         if time.perf_counter() - start > max_seconds:

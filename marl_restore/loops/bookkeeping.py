@@ -45,8 +45,9 @@ FINAL = ("restored_weighted", "restored_kw", "restored_rated_kw", "restored_pct_
 class RunBook:
     """Everything a training run records beside learning; ``results`` is its results.json."""
 
-    def __init__(self, cfg: Config, env, agents, selector, optimum: dict, out: Path):
+    def __init__(self, cfg: Config, env, agents, selector, optimum: dict, out: Path, batched=None):
         self.cfg, self.env, self.agents, self.selector, self.optimum, self.out = cfg, env, agents, selector, optimum, out
+        self.batched = batched  # BatchedDQN: its target and optimizer state go into the agents before a checkpoint
         grid = env.grid
         self.results = {
             "task": "train", "experiment": cfg.experiment_name, "feeder": grid.spec.name,
@@ -168,6 +169,8 @@ class RunBook:
         return float(np.mean(shares)), rejected
 
     def checkpoint(self, episode: int | None = None) -> None:
+        if self.batched is not None:
+            self.batched.sync(full=True)
         save_checkpoint(self.out / "checkpoints", self.agents, episode or self.results["episodes"], self.selector)
 
     def finish(self) -> dict:

@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
 from ..agents import JointEpsilonGreedy, make_agents
+from ..agents.batched import BatchedDQN, BatchedQValues
 from ..env import make_env
 from ..config import Config, TrainConfig
 from ..optimum import optimum_from_config
@@ -58,31 +59,41 @@ class StopRequest:
 
 def make_learner(env, cfg: Config, episodes: int | None = None):
     """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
-    a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``)."""
+    a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``); with
+    ``agent.batched`` the agents' networks stacked (:class:`BatchedDQN`, also the policy's forward),
+    else None."""
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)
+    batched = BatchedDQN(agents, cfg.agent) if cfg.agent.batched else None
     repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
     selector = JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=cfg.seed,
                                   schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration)
-    policy = TensorDictSequential(*[a.actor for a in agents], selector)
+    q_values = [BatchedQValues(batched)] if batched else [a.actor for a in agents]
+    policy = TensorDictSequential(*q_values, selector)
     episodes = tcfg.episodes if episodes is None else episodes
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
                           auto_register_policy_transforms=False)
     collector.set_seed(cfg.seed)
-    return agents, selector, collector
+    return agents, selector, collector, batched
 
 
-def learn_from(batch, agents, tcfg: TrainConfig, penalty: float) -> dict[str, float]:
+def learn_from(batch, agents, tcfg: TrainConfig, penalty: float, batched: BatchedDQN | None = None) -> dict[str, float]:
     """One collected episode into every agent's buffer (with its refused actions when
     ``train.refusals``), then ``updates_per_episode`` gradient steps per agent once the buffers hold
-    ``warmup_frames``; the last loss per agent (empty before)."""
+    ``warmup_frames`` (with ``batched``: every agent's step in one call, the weights then written back
+    into the agents); the last loss per agent (empty before)."""
     for agent in agents:
         agent.extend(batch, penalty if tcfg.refusals else None)
     losses = {}
     if len(agents[0].buffer) >= tcfg.warmup_frames:
         for _ in range(tcfg.updates_per_episode):
+            if batched is not None:
+                losses = batched.update()
+                continue
             for agent in agents:
                 losses[agent.name] = agent.update()
+        if batched is not None:
+            batched.sync()
     return losses
 
 
@@ -92,8 +103,8 @@ def train_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)
     env = make_env(cfg)
     optimum = optimum_from_config(env.grid, cfg)
-    agents, selector, collector = make_learner(env, cfg)
-    book = RunBook(cfg, env, agents, selector, optimum, run_dir())
+    agents, selector, collector, batched = make_learner(env, cfg)
+    book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched)
     with Tracker(cfg, experiment=env.grid.spec.name, run_name=cfg.experiment_name, tags=book.tags,
                  directory=book.out) as tracker:
         book.results.update(mlflow_run_id=tracker.run_id, tracking_uri=tracker.uri)
@@ -101,7 +112,7 @@ def train_task(cfg: Config) -> dict:
         try:
             for episode, batch in enumerate(collector, start=1):
                 book.lap("collect")
-                losses = learn_from(batch, agents, cfg.train, env.penalty)
+                losses = learn_from(batch, agents, cfg.train, env.penalty, batched)
                 book.lap("update")
                 selector.step(episode)
                 tracker.log(book.record(episode, batch, losses), step=episode)

@@ -9,6 +9,7 @@ defaults:
   - env: default
   - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
+  - collector: local # local: in-process (workers=1) or worker processes | ray: TorchRL's Ray collector
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders

@@ -141,6 +141,15 @@ class MILPConfig:
 
 
 @dataclass
+class CollectorConfig:
+    """Where training collects (marl_restore.loops.collection)."""
+
+    backend: str = choice("local", "ray")  # local: this machine's processes | ray: TorchRL's RayCollector
+    workers: int = number(ge=1)  # env copies (processes), one episode each per batch; local 1 = in-process
+    ray_address: Optional[str] = MISSING  # ray: an existing cluster ("ray://host:10001", "auto"); null = a local Ray
+
+
+@dataclass
 class OptimumConfig:
     method: str = choice("auto", "enumeration", "milp")
     max_enumeration_states: int = number(ge=1)
@@ -188,6 +197,7 @@ class Config:
     scenarios: ScenariosConfig = MISSING
     agent: AgentConfig = MISSING
     train: TrainConfig = MISSING
+    collector: CollectorConfig = MISSING
     optimum: OptimumConfig = MISSING
     tracking: TrackingConfig = MISSING
     report: ReportConfig = MISSING

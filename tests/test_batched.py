@@ -48,7 +48,7 @@ def test_batched_forward_and_steps_equal_the_per_agent_ones(env, double_dqn, tar
     per_agent = batch.clone()
     for a in agents:
         a.actor(per_agent)
-    together = BatchedQValues(batched)(batch.clone())
+    together = BatchedQValues.of(batched)(batch.clone())
     for g in env.group_names:
         for key in ("action_value", "action", "chosen_action_value"):
             torch.testing.assert_close(together[g, key], per_agent[g, key])

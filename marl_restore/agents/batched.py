@@ -43,6 +43,7 @@ class BatchedDQN:
         self.target = self._stack(self._target_layers)
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
         self.counter = getattr(agents[0].target_updater, "counter", 0)
+        self.acting: list[BatchedQValues] = []  # policy modules refreshed by sync()
         self.action_mask = torch.zeros(len(agents), self.max_actions, dtype=torch.bool)  # the padding
         for i, n in enumerate(self.n_actions):
             self.action_mask[i, :n] = True
@@ -181,6 +182,8 @@ class BatchedDQN:
     def sync(self, full: bool = False) -> None:
         """The stacked Q-network weights into every agent's Q-network; ``full``: also its target
         network, target-update counter and Adam state (what a checkpoint saves)."""
+        for module in self.acting:
+            module.load_(self.params)
         with torch.no_grad():
             for i, agent in enumerate(self.agents):
                 for k, lin in enumerate(linear_layers(agent.qnet)):
@@ -212,20 +215,43 @@ class BatchedDQN:
 class BatchedQValues(TensorDictModuleBase):
     """The collection policy's Q-values for every agent in one batched forward: ``(group, action_value)``
     (masked entries at finfo.min, as QValueActor writes them), ``(group, chosen_action_value)`` and the
-    greedy ``(group, action)``."""
+    greedy ``(group, action)``. Holds its own copy of the stacked weights (buffers, so TorchRL's
+    collectors can send them to worker processes); :meth:`load_` refreshes them."""
 
-    def __init__(self, learner: BatchedDQN):
+    def __init__(self, names: list[str], n_actions: list[int], params: list[torch.Tensor]):
         super().__init__()
-        self.learner, names = learner, learner.names
-        self.in_keys = [(g, k) for g in names for k in ("observation", "action_mask")]
-        self.out_keys = [(g, k) for g in names for k in ("action", "action_value", "chosen_action_value")]
+        self.names, self.n_actions = list(names), list(n_actions)
+        self.max_obs = params[0].shape[-1]
+        for k, p in enumerate(params):
+            self.register_buffer(f"p{k}", p.detach().clone())
+        self.n_params = len(params)
+        self.in_keys = [(g, k) for g in self.names for k in ("observation", "action_mask")]
+        self.out_keys = [(g, k) for g in self.names for k in ("action", "action_value", "chosen_action_value")]
+
+    @classmethod
+    def of(cls, learner: BatchedDQN) -> "BatchedQValues":
+        module = cls(learner.names, learner.n_actions, learner.params)
+        learner.acting.append(module)
+        return module
+
+    def params(self) -> list[torch.Tensor]:
+        return [getattr(self, f"p{k}") for k in range(self.n_params)]
+
+    def load_(self, params: list[torch.Tensor]) -> None:
+        with torch.no_grad():
+            for own, p in zip(self.params(), params):
+                own.copy_(p)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        names = self.learner.names
-        q = self.learner.q_values([td.get((g, "observation")) for g in names])
-        for i, g in enumerate(names):
+        with torch.no_grad():
+            obs = [td.get((g, "observation")) for g in self.names]
+            x = torch.zeros(len(obs), *obs[0].shape[:-1], self.max_obs)
+            for i, o in enumerate(obs):
+                x[i, ..., :o.shape[-1]] = o
+            q = BatchedDQN.forward(self.params(), x.reshape(len(obs), -1, self.max_obs)).reshape(*x.shape[:-1], -1)
+        for i, g in enumerate(self.names):
             mask = td.get((g, "action_mask"))
-            values = torch.where(mask, q[i, ..., :self.learner.n_actions[i]], torch.finfo(q.dtype).min)
+            values = torch.where(mask, q[i, ..., :self.n_actions[i]], torch.finfo(q.dtype).min)
             action = values.argmax(-1)
             td.set((g, "action_value"), values)
             td.set((g, "action"), action)

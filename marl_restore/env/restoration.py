@@ -113,6 +113,9 @@ class RestorationEnv(EnvBase):
         self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
         self.mask_check = config.mask_check
         self.sampler, self.episode_index = scenario, 0
+        self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (train.collection)
+        self.selector = None  # joint action selection run where the env lives (collector workers): see _step
+        self.selector_probe = False
 
         g = self.grid
         n = len(g.breaker_names)
@@ -248,7 +251,7 @@ class RestorationEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
         if self.sampler is not None:
             draw_scenario(self.grid, self.sampler, self.episode_index)
-        self.episode_index += 1
+        self.episode_index += self.episode_stride
         self.observer.refresh()
         self._reward_total = self.grid.total_weighted
         self._state = self.grid.post_outage_state
@@ -261,6 +264,17 @@ class RestorationEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
+        if self.selector is not None and "epsilon" in tensordict.keys():
+            # a collector worker's policy sends Q-values and epsilon; the selection and the joint repair
+            # run here, on this env's own oracle, and write the executed actions into the step's data
+            # (in place: the collector stores tensors it shares with this step's input, not the input itself)
+            self.selector.eps = float(tensordict.get("epsilon"))
+            if self.selector_probe:  # see worker_env in marl_restore.loops.collection
+                self.selector(tensordict.copy())
+                self.selector_probe = False
+            chosen = self.selector(tensordict.copy())
+            for key in [(g, "action") for g in self.group_names] + ["repair_rounds"]:
+                tensordict.get(key).copy_(chosen.get(key))
         nxt = self.joint_next_state(tensordict)
         result = self.grid.evaluate(nxt)
         violation = not result.feasible

@@ -98,8 +98,9 @@ class RunBook:
         best = self.optimum["optimum_weighted"]
         return 1.0 - weighted / best if best else 0.0
 
-    def record(self, episode: int, batch, losses: dict[str, float]) -> dict[str, float]:
-        """The episode's metrics (and, every ``eval_every`` episodes, the greedy check's)."""
+    def record(self, episode: int, batch, losses: dict[str, float], per_batch: int = 1) -> dict[str, float]:
+        """The episode's metrics (and, every ``eval_every`` episodes, the greedy check's); ``per_batch``:
+        episodes collected together (workers), frames/s counts all of them from the first one's call."""
         nxt = batch["next"]
         violations = int(nxt["violation"].sum())
         self.violations_train += violations
@@ -108,8 +109,7 @@ class RunBook:
                "restored_kw": float(nxt["restored_kw"][-1]), "restored_weighted": float(nxt["restored_weighted"][-1]),
                "violations": violations, "epsilon": self.selector.eps,
                "repair_rounds": float(batch["repair_rounds"].float().mean()),
-               "frames_per_s": batch.numel() / (time.perf_counter() - self.tick)}
-        self.tick = time.perf_counter()
+               "frames_per_s": self._frames_per_s(batch.numel() * per_batch, per_batch)}
         metrics = {f"train/{k}": v for k, v in row.items() if k != "episode"} | {
             f"train/loss/{k}": v for k, v in losses.items()}
         if episode % self.cfg.train.eval_every == 0 or episode == self.cfg.train.episodes:
@@ -124,6 +124,14 @@ class RunBook:
         self.bar.set_postfix(ret=f"{row['return']:.2f}", restored=f"{row['restored_kw']:.0f} kW",
                              eps=f"{self.selector.eps:.3f}")
         return metrics | self.timing()
+
+    def _frames_per_s(self, frames: int, per_batch: int) -> float:
+        self.batch_row = getattr(self, "batch_row", 0) % per_batch
+        if self.batch_row == 0:
+            self.fps = frames / (time.perf_counter() - self.tick)
+            self.tick = time.perf_counter()
+        self.batch_row += 1
+        return self.fps
 
     def _validation_scenarios(self) -> list[Scenario] | None:
         """With a scenario distribution, the val split's first scenarios (seeded like training)."""

@@ -17,7 +17,7 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
-from ..agents import JointEpsilonGreedy, make_agents
+from ..agents import make_agents
 from ..agents.batched import BatchedDQN, BatchedQValues
 from ..env import make_env
 from ..config import Config, TrainConfig
@@ -25,6 +25,7 @@ from ..optimum import optimum_from_config
 from ..results import run_dir
 from ..tracking import Tracker
 from .bookkeeping import RunBook
+from .collection import WorkerCollection, make_selector
 
 log = logging.getLogger(__name__)
 
@@ -65,28 +66,33 @@ def make_learner(env, cfg: Config, episodes: int | None = None):
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)
     batched = BatchedDQN(agents, cfg.agent) if cfg.agent.batched else None
-    repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
-    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=cfg.seed,
-                                  schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration)
-    q_values = [BatchedQValues(batched)] if batched else [a.actor for a in agents]
-    policy = TensorDictSequential(*q_values, selector)
+    selector = make_selector(env, cfg, cfg.seed)
     episodes = tcfg.episodes if episodes is None else episodes
+    if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs in each worker's env
+        return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes), batched
+    q_values = [BatchedQValues.of(batched)] if batched else [a.actor for a in agents]
+    policy = TensorDictSequential(*q_values, selector)
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
                           auto_register_policy_transforms=False)
     collector.set_seed(cfg.seed)
     return agents, selector, collector, batched
 
 
+def episodes_of(batch) -> list:
+    """The episodes of a collected batch: [horizon] in-process, [workers, horizon] from workers."""
+    return list(batch.unbind(0)) if batch.ndim == 2 else [batch]
+
+
 def learn_from(batch, agents, tcfg: TrainConfig, penalty: float, batched: BatchedDQN | None = None) -> dict[str, float]:
     """One collected episode into every agent's buffer (with its refused actions when
     ``train.refusals``), then ``updates_per_episode`` gradient steps per agent once the buffers hold
     ``warmup_frames`` (with ``batched``: every agent's step in one call, the weights then written back
-    into the agents); the last loss per agent (empty before)."""
+    into the agents), per episode in the batch; the last loss per agent (empty before)."""
     for agent in agents:
         agent.extend(batch, penalty if tcfg.refusals else None)
     losses = {}
     if len(agents[0].buffer) >= tcfg.warmup_frames:
-        for _ in range(tcfg.updates_per_episode):
+        for _ in range(tcfg.updates_per_episode * (batch.shape[0] if batch.ndim == 2 else 1)):
             if batched is not None:
                 losses = batched.update()
                 continue
@@ -110,18 +116,24 @@ def train_task(cfg: Config) -> dict:
         book.results.update(mlflow_run_id=tracker.run_id, tracking_uri=tracker.uri)
         book.start_clock()
         try:
-            for episode, batch in enumerate(collector, start=1):
+            episode = 0
+            for batch in collector:
                 book.lap("collect")
                 losses = learn_from(batch, agents, cfg.train, env.penalty, batched)
                 book.lap("update")
-                selector.step(episode)
-                tracker.log(book.record(episode, batch, losses), step=episode)
-                if episode % cfg.train.log_every == 0:
-                    tracker.flush()
-                book.lap("logging")
-                if cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0:
-                    book.checkpoint(episode)
-                book.lap("checkpoint")
+                rows = episodes_of(batch)
+                for row in rows[:cfg.train.episodes - episode]:
+                    episode += 1
+                    selector.step(episode)
+                    tracker.log(book.record(episode, row, losses, per_batch=len(rows)), step=episode)
+                    if episode % cfg.train.log_every == 0:
+                        tracker.flush()
+                    book.lap("logging")
+                    if cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0:
+                        book.checkpoint(episode)
+                    book.lap("checkpoint")
+                if isinstance(collector, WorkerCollection):
+                    collector.push()  # the new weights and epsilon to the workers
                 stop.check()
             collector.shutdown()
             results = book.finish()

@@ -1,0 +1,150 @@
+"""Collection across processes or machines (``collector.workers``, ``collector=ray``).
+
+``workers: 1`` on ``local`` is the in-process TorchRL ``Collector`` with the selector (epsilon-greedy
+plus the joint repair) as the policy's last module: :func:`marl_restore.loops.train.make_learner`.
+Otherwise each worker builds its own env (own OpenDSS engine, own joint-validity oracle, scenario
+stream ``index, index + W, ...``) with the selector attached to it, so the repair runs where the env
+lives (:meth:`RestorationEnv._step`); the policy sent to the workers is the agents' stacked Q-network
+forward (:class:`~marl_restore.agents.batched.BatchedQValues`) plus epsilon, so masks and repair stay
+exact. Worker ``k``'s selector is seeded ``seed + k``: one worker draws what the in-process selector
+draws, so ``workers: 1`` through this path gives the in-process results exactly (tested).
+Each batch holds one episode per worker, shape ``[workers, horizon]``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import torch
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+
+from ..agents import JointEpsilonGreedy
+from ..agents.batched import BatchedDQN, BatchedQValues, linear_layers
+from ..config import Config
+from ..env import make_env
+
+
+def make_selector(env, cfg: Config, seed: int) -> JointEpsilonGreedy:
+    tcfg = cfg.train
+    repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
+    return JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=seed,
+                              schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration)
+
+
+def worker_env(cfg: Config, index: int, workers: int):
+    """Worker ``index`` of ``workers``: its env with its selector (picklable through functools.partial)."""
+    env = make_env(cfg)
+    env.episode_index, env.episode_stride = index, workers
+    env.selector = make_selector(env, cfg, cfg.seed + index)
+    # The in-process Collector runs its policy once on the first observation to learn its output keys,
+    # a draw from the selector's generator; the env repeats that probe before its first step, so one
+    # worker draws exactly what the in-process selector draws.
+    env.selector_probe = True
+    return env
+
+
+class Epsilon(TensorDictModuleBase):
+    """Writes the current epsilon (a float64 buffer, sent to the workers with the weights) and a
+    placeholder ``repair_rounds`` that the env-side selector overwrites."""
+
+    def __init__(self, eps: float):
+        super().__init__()
+        self.register_buffer("eps", torch.tensor(eps, dtype=torch.float64))
+        self.in_keys, self.out_keys = [], ["epsilon", "repair_rounds"]
+
+    def forward(self, td):
+        td.set("epsilon", self.eps.clone())
+        td.set("repair_rounds", torch.zeros(1, dtype=torch.int64))
+        return td
+
+
+def stacked_shapes(agents, batched: BatchedDQN | None):
+    """(names, n_actions, stacked parameter shapes) of the acting policy."""
+    if batched is not None:
+        return batched.names, batched.n_actions, [tuple(p.shape) for p in batched.params]
+    n_obs = max(linear_layers(a.qnet)[0].in_features for a in agents)
+    n_act = [linear_layers(a.qnet)[-1].out_features for a in agents]
+    shapes, layers = [], linear_layers(agents[0].qnet)
+    for k, lin in enumerate(layers):
+        rows = max(n_act) if k == len(layers) - 1 else lin.out_features
+        cols = n_obs if k == 0 else lin.in_features
+        shapes += [(len(agents), rows, cols), (len(agents), rows)]
+    return [a.name for a in agents], n_act, shapes
+
+
+def acting_policy(names, n_actions, shapes, eps: float = 1.0) -> TensorDictSequential:
+    """A worker's policy: zeros until the first weight update."""
+    return TensorDictSequential(BatchedQValues(names, n_actions, [torch.zeros(s) for s in shapes]), Epsilon(eps))
+
+
+def agent_params(agents, shapes) -> list[torch.Tensor]:
+    """Per-agent Q-networks (agent.batched: false) as stacked, padded parameters."""
+    out = [torch.zeros(s) for s in shapes]
+    with torch.no_grad():
+        for i, a in enumerate(agents):
+            for k, lin in enumerate(linear_layers(a.qnet)):
+                out[2 * k][i, :lin.out_features, :lin.in_features] = lin.weight
+                out[2 * k + 1][i, :lin.out_features] = lin.bias
+    return out
+
+
+class WorkerCollection:
+    """``workers`` env copies behind TorchRL's MultiSyncCollector (local) or RayCollector (ray)."""
+
+    def __init__(self, env, cfg: Config, agents, batched: BatchedDQN | None, selector, episodes: int):
+        self.cfg, self.agents, self.batched, self.selector = cfg, agents, batched, selector
+        self.workers = w = cfg.collector.workers
+        names, n_actions, self.shapes = stacked_shapes(agents, batched)
+        self.policy = acting_policy(names, n_actions, self.shapes, selector.eps)
+        self.refresh_local()
+        factory = functools.partial(acting_policy, names, n_actions, self.shapes)
+        envs = [functools.partial(worker_env, cfg, k, w) for k in range(w)]
+        frames = w * env.horizon
+        total = math.ceil(episodes / w) * frames
+        if cfg.collector.backend == "ray":
+            self.collector = ray_collector(envs, self.policy, factory, frames, total, cfg)
+        else:
+            from torchrl.collectors import MultiSyncCollector
+
+            self.collector = MultiSyncCollector(envs, self.policy, policy_factory=[factory] * w,
+                                                frames_per_batch=frames, total_frames=total, cat_results="stack",
+                                                auto_register_policy_transforms=False)
+        # no collector.set_seed: the multi-process collectors reset every env after seeding, which would
+        # skip a scenario; the workers' randomness is their selectors' generators (seed + index)
+        self.push()
+
+    def refresh_local(self) -> None:
+        q, eps = self.policy[0], self.policy[1]
+        q.load_(self.batched.params if self.batched is not None else agent_params(self.agents, self.shapes))
+        eps.eps.fill_(self.selector.eps)
+
+    def push(self) -> None:
+        """The current weights and epsilon to every worker."""
+        self.refresh_local()
+        self.collector.update_policy_weights_(self.policy)
+
+    def __iter__(self):
+        for batch in self.collector:
+            yield batch.reshape(self.workers, -1)
+
+    def shutdown(self) -> None:
+        self.collector.shutdown()
+
+
+def ray_collector(envs, policy, factory, frames: int, total: int, cfg: Config):
+    """TorchRL's RayCollector: one Ray actor per worker running a ``Collector`` on its env."""
+    try:
+        from torchrl.collectors import Collector
+        from torchrl.collectors.distributed import RayCollector
+        import ray  # noqa: F401
+    except ImportError as exc:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"collector.backend: ray needs the 'ray' extra (pip install 'marl_restore[ray]'): {exc}")
+    init = {"address": cfg.collector.ray_address} if cfg.collector.ray_address else {
+        "num_cpus": cfg.collector.workers, "include_dashboard": False}
+    return RayCollector(envs, policy, collector_class=Collector, policy_factory=factory,
+                        collector_kwargs={"auto_register_policy_transforms": False},
+                        remote_configs={"num_cpus": 1}, num_collectors=len(envs), frames_per_batch=frames,
+                        total_frames=total, sync=True, ray_init_config=init)

@@ -46,6 +46,7 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   train_episodes: 5    # training episodes (train.py's loop) at the first episode's epsilon (fully random)
   repeats: 5           # decentralized solutions timed (every step solved fresh); the median is reported
   max_seconds: 60      # cap per measurement (in practice only the naive one reaches it); steps actually done are reported
+  lever_repeats: 3     # batched against per-agent updates, 1 against 2 worker processes: runs each (median, spread)
 
 scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
   split: test

@@ -176,6 +176,7 @@ class BenchmarkConfig:
     train_episodes: int = number(ge=1)
     repeats: int = number(ge=1)
     max_seconds: float = number(gt=0)
+    lever_repeats: int = number(ge=1)  # runs of each lever figure (batched updates, workers): median and spread
 
 
 @dataclass

@@ -28,6 +28,8 @@ from ..grid import RestorationGrid
 from ..config import BenchmarkConfig, Config
 from ..optimum import solve_optimum
 from ..policies import LearnedPolicy, execute
+from ..agents.batched import BatchedDQN
+from .collection import WorkerCollection
 from .train import learn_from, make_learner, seed_everything
 
 log = logging.getLogger(__name__)
@@ -103,6 +105,78 @@ def optimum_figures(fast_grid, naive_grid, cfg: Config) -> dict:
     return out
 
 
+def spread(values: list[float]) -> dict:
+    """Median, min and max of repeated measurements."""
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": values}
+
+
+def update_seconds(agents, cfg: Config, episodes: int, repeats: int) -> dict:
+    """Gradient-step seconds per training episode (``updates_per_episode`` steps of every agent) from
+    the agents' filled buffers: each agent's DQNLoss after another against the batched agents
+    (``agent.batched``), ``repeats`` times each, alternating."""
+    steps = max(1, cfg.train.updates_per_episode) * episodes
+    per_agent, batched = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            for agent in agents:
+                agent.update()
+        per_agent.append((time.perf_counter() - start) / episodes)
+        learner = BatchedDQN(agents, cfg.agent)
+        start = time.perf_counter()
+        for _ in range(steps):
+            learner.update()
+        learner.sync()
+        batched.append((time.perf_counter() - start) / episodes)
+    return {"agents": len(agents), "episodes": episodes, "steps_per_episode": steps // episodes,
+            "batch_size": cfg.agent.batch_size, "per_agent_seconds_per_episode": spread(per_agent),
+            "batched_seconds_per_episode": spread(batched)}
+
+
+def worker_training(cfg: Config, workers: int, episodes: int) -> dict:
+    """train.py's loop (epsilon held at episode 0's) with ``workers`` env copies (1: in-process), each a
+    fresh env (cold caches); the collector's start-up (spawning workers) is timed apart."""
+    cfg = dataclasses.replace(cfg, collector=dataclasses.replace(cfg.collector, backend="local", workers=workers))
+    seed_everything(cfg.seed)
+    env = make_env(cfg)
+    start = time.perf_counter()
+    agents, _, collector, batched = make_learner(env, cfg, episodes)
+    startup = time.perf_counter() - start
+    frames = 0
+    collect = 0.0
+    start = tick = time.perf_counter()
+    for batch in collector:
+        collect += time.perf_counter() - tick
+        learn_from(batch, agents, cfg.train, env.penalty, batched)
+        frames += batch.numel()
+        if isinstance(collector, WorkerCollection):
+            collector.push()
+        tick = time.perf_counter()
+    seconds = time.perf_counter() - start
+    collector.shutdown()
+    return {"workers": workers, "frames": frames, "seconds": seconds, "startup_seconds": startup,
+            "frames_per_s": frames / seconds, "env_steps_per_s": frames / collect}
+
+
+def worker_figures(cfg: Config, episodes: int, repeats: int) -> dict:
+    """1 against 2 workers, ``repeats`` times each (alternating): training frames/s, env steps/s
+    (frames over the seconds spent waiting for batches) and the scaling efficiency."""
+    runs = {1: [], 2: []}
+    for _ in range(repeats):
+        for w in runs:
+            runs[w].append(worker_training(cfg, w, episodes))
+    out = {}
+    for w, rows in runs.items():
+        out[f"workers_{w}"] = {k: spread([r[k] for r in rows]) for k in
+                               ("frames_per_s", "env_steps_per_s", "startup_seconds", "seconds")}
+        out[f"workers_{w}"]["frames"] = rows[0]["frames"]
+    one, two = out["workers_1"], out["workers_2"]
+    out["speedup"] = two["frames_per_s"]["median"] / one["frames_per_s"]["median"]
+    out["env_steps_speedup"] = two["env_steps_per_s"]["median"] / one["env_steps_per_s"]["median"]
+    out["scaling_efficiency"] = out["speedup"] / 2
+    return out
+
+
 def measure(cfg: Config, grid_kwargs: dict, bcfg: BenchmarkConfig):
     start = time.perf_counter()
     env = make_env(cfg, RestorationGrid.from_config(cfg, **grid_kwargs))
@@ -112,6 +186,7 @@ def measure(cfg: Config, grid_kwargs: dict, bcfg: BenchmarkConfig):
     row["env_cold"] = env_steps(env, bcfg.env_steps, cfg.seed, bcfg.max_seconds)
     row["env_warm"] = env_steps(env, row["env_cold"]["steps"], cfg.seed, bcfg.max_seconds)  # same actions
     agents, row["train"] = training(env, cfg, bcfg.train_episodes, bcfg.max_seconds)
+    env.trained = agents  # the fast set-up's agents, their buffers filled: the update lever's input
     row.update(solution(env, agents, bcfg.repeats))
     row["solves"] = row["env_cold"]["solves"] + row["env_warm"]["solves"] + row["train"]["solves"]
     return env, row
@@ -149,6 +224,14 @@ def print_table(results: dict) -> None:
                                          for r in (fast, naive)))
     line("optimum s: MILP / enumeration", opt["milp_seconds"], opt["enumeration_seconds"], up["optimum_seconds"], ".2f")
     log.info(f"  MILP solve {opt['milp_solve_seconds']:.2f} s in {opt['milp_rounds']} round(s)")
+    upd, wk = results["levers"]["batched_update"], results["levers"]["workers"]
+    med = lambda d: f"{d['median']:.4g} [{d['min']:.4g}, {d['max']:.4g}]"  # noqa: E731
+    log.info(f"update s/episode ({upd['agents']} agents): per agent {med(upd['per_agent_seconds_per_episode'])}, "
+             f"batched {med(upd['batched_seconds_per_episode'])}: {results['batched_update_speedup']:.2f}x")
+    for w in (1, 2):
+        log.info(f"{w} worker(s): training frames/s {med(wk[f'workers_{w}']['frames_per_s'])}, env steps/s "
+                 f"{med(wk[f'workers_{w}']['env_steps_per_s'])}, start-up s {med(wk[f'workers_{w}']['startup_seconds'])}")
+    log.info(f"workers_speedup {wk['speedup']:.2f}x (scaling efficiency {wk['scaling_efficiency']:.2f})")
 
 
 def benchmark_task(cfg: Config) -> dict:
@@ -159,12 +242,20 @@ def benchmark_task(cfg: Config) -> dict:
         log.info(f"benchmark: measuring {name} ...")
         envs[name], rows[name] = measure(config, grid_kwargs, bcfg)
     fast, naive = rows["fast"], rows["naive"]
+    log.info("benchmark: batched against per-agent updates ...")
+    levers = {"batched_update": update_seconds(envs["fast"].trained, cfg, bcfg.train_episodes, bcfg.lever_repeats)}
+    log.info("benchmark: 1 against 2 worker processes ...")
+    levers["workers"] = worker_figures(cfg, bcfg.train_episodes, bcfg.lever_repeats)
     opt = optimum_figures(envs["fast"].grid, envs["naive"].grid, cfg)
     results = {
         "task": "benchmark", "feeder": envs["fast"].grid.spec.name, "experiment_name": cfg.experiment_name,
         "seed": cfg.seed, "n_breakers": len(envs["fast"].grid.breaker_names), "agents": len(envs["fast"].group_names),
         "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "repeats": bcfg.repeats,
-        "max_seconds": bcfg.max_seconds, "configurations": rows, "optimum": opt,
+        "max_seconds": bcfg.max_seconds, "configurations": rows, "optimum": opt, "levers": levers,
+        # the issue's lever ratios (medians over benchmark.lever_repeats runs; spreads under levers)
+        "batched_update_speedup": ratio(levers["batched_update"]["per_agent_seconds_per_episode"]["median"],
+                                        levers["batched_update"]["batched_seconds_per_episode"]["median"]),
+        "workers_speedup": levers["workers"]["speedup"],
         "speedup": {  # how many times faster fast is
             "env_cold_steps_per_s": ratio(fast["env_cold"]["steps_per_s"], naive["env_cold"]["steps_per_s"]),
             "env_warm_steps_per_s": ratio(fast["env_warm"]["steps_per_s"], naive["env_warm"]["steps_per_s"]),

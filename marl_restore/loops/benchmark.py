@@ -14,6 +14,7 @@ fast / naive for rates, naive / fast for seconds. ``max_seconds`` caps each meas
 
 from __future__ import annotations
 
+import json
 import logging
 import dataclasses
 import os
@@ -246,6 +247,7 @@ def benchmark_task(cfg: Config) -> dict:
     levers = {"batched_update": update_seconds(envs["fast"].trained, cfg, bcfg.train_episodes, bcfg.lever_repeats)}
     log.info("benchmark: 1 against 2 worker processes ...")
     levers["workers"] = worker_figures(cfg, bcfg.train_episodes, bcfg.lever_repeats)
+    log.info(f"benchmark: levers {json.dumps(levers)}")  # kept in the job log should a later stage fail
     opt = optimum_figures(envs["fast"].grid, envs["naive"].grid, cfg)
     results = {
         "task": "benchmark", "feeder": envs["fast"].grid.spec.name, "experiment_name": cfg.experiment_name,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
@@ -109,7 +110,9 @@ class WorkerCollection:
 
             self.collector = MultiSyncCollector(envs, self.policy, policy_factory=[factory] * w,
                                                 frames_per_batch=frames, total_frames=total, cat_results="stack",
-                                                auto_register_policy_transforms=False)
+                                                auto_register_policy_transforms=False,
+                                                num_threads=cfg.train.torch_threads, num_sub_threads=1)
+            # (num_threads: the learner keeps train.torch_threads; the collector's default is one per worker)
         # no collector.set_seed: the multi-process collectors reset every env after seeding, which would
         # skip a scenario; the workers' randomness is their selectors' generators (seed + index)
         self.push()
@@ -129,7 +132,9 @@ class WorkerCollection:
             yield batch.reshape(self.workers, -1)
 
     def shutdown(self) -> None:
+        threads = torch.get_num_threads()
         self.collector.shutdown()
+        torch.set_num_threads(threads)  # the multi-process collectors' shutdown hands the workers' threads back
 
 
 def ray_collector(envs, policy, factory, frames: int, total: int, cfg: Config):
@@ -142,8 +147,9 @@ def ray_collector(envs, policy, factory, frames: int, total: int, cfg: Config):
         from ..errors import ConfigError
 
         raise ConfigError(f"collector.backend: ray needs the 'ray' extra (pip install 'marl_restore[ray]'): {exc}")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report leaves the machine
     init = {"address": cfg.collector.ray_address} if cfg.collector.ray_address else {
-        "num_cpus": cfg.collector.workers, "include_dashboard": False}
+        "num_cpus": cfg.collector.workers, "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
     return RayCollector(envs, policy, collector_class=Collector, policy_factory=factory,
                         collector_kwargs={"auto_register_policy_transforms": False},
                         remote_configs={"num_cpus": 1}, num_collectors=len(envs), frames_per_batch=frames,

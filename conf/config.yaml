@@ -9,6 +9,7 @@ defaults:
   - env: default
   - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
+  - collector: local # local: in-process (workers=1) or worker processes | ray: TorchRL's Ray collector
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
@@ -46,6 +47,7 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   train_episodes: 5    # training episodes (train.py's loop) at the first episode's epsilon (fully random)
   repeats: 5           # decentralized solutions timed (every step solved fresh); the median is reported
   max_seconds: 60      # cap per measurement (in practice only the naive one reaches it); steps actually done are reported
+  lever_repeats: 3     # batched against per-agent updates, 1 against 2 worker processes: runs each (median, spread)
 
 scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
   split: test

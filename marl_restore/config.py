@@ -98,6 +98,7 @@ class AgentConfig:
     k_max: int = number(ge=1)
     tau: float = number(gt=0, le=1)
     grad_clip: float = number(gt=0)
+    batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
 
     def check(self) -> str | None:
         if self.buffer_size < self.batch_size:
@@ -143,6 +144,15 @@ class MILPConfig:
 
 
 @dataclass
+class CollectorConfig:
+    """Where training collects (marl_restore.loops.collection)."""
+
+    backend: str = choice("local", "ray")  # local: this machine's processes | ray: TorchRL's RayCollector
+    workers: int = number(ge=1)  # env copies (processes), one episode each per batch; local 1 = in-process
+    ray_address: Optional[str] = MISSING  # ray: an existing cluster ("ray://host:10001", "auto"); null = a local Ray
+
+
+@dataclass
 class OptimumConfig:
     method: str = choice("auto", "enumeration", "milp")
     max_enumeration_states: int = number(ge=1)
@@ -170,6 +180,7 @@ class BenchmarkConfig:
     train_episodes: int = number(ge=1)
     repeats: int = number(ge=1)
     max_seconds: float = number(gt=0)
+    lever_repeats: int = number(ge=1)  # runs of each lever figure (batched updates, workers): median and spread
 
 
 @dataclass
@@ -191,6 +202,7 @@ class Config:
     scenarios: ScenariosConfig = MISSING
     agent: AgentConfig = MISSING
     train: TrainConfig = MISSING
+    collector: CollectorConfig = MISSING
     optimum: OptimumConfig = MISSING
     tracking: TrackingConfig = MISSING
     report: ReportConfig = MISSING

@@ -17,13 +17,16 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
-from ..agents import JointEpsilonGreedy, make_agents
+from ..agents import make_agents
+from ..agents.batched import BatchedDQN, BatchedQValues
 from ..env import make_env
 from ..config import Config, TrainConfig
+from ..errors import ConfigError
 from ..optimum import optimum_from_config
 from ..results import run_dir
 from ..tracking import Tracker
 from .bookkeeping import RunBook
+from .collection import WorkerCollection, make_selector
 
 log = logging.getLogger(__name__)
 
@@ -58,31 +61,46 @@ class StopRequest:
 
 def make_learner(env, cfg: Config, episodes: int | None = None):
     """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
-    a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``)."""
+    a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``); with
+    ``agent.batched`` the agents' networks stacked (:class:`BatchedDQN`, also the policy's forward),
+    else None."""
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)
-    repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
-    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=cfg.seed,
-                                  schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration)
-    policy = TensorDictSequential(*[a.actor for a in agents], selector)
+    batched = BatchedDQN(agents, cfg.agent) if cfg.agent.batched else None
+    selector = make_selector(env, cfg, cfg.seed)
     episodes = tcfg.episodes if episodes is None else episodes
+    if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs in each worker's env
+        return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes), batched
+    q_values = [BatchedQValues.of(batched)] if batched else [a.actor for a in agents]
+    policy = TensorDictSequential(*q_values, selector)
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,
                           auto_register_policy_transforms=False)
     collector.set_seed(cfg.seed)
-    return agents, selector, collector
+    return agents, selector, collector, batched
 
 
-def learn_from(batch, agents, tcfg: TrainConfig, penalty: float) -> dict[str, float]:
+def episodes_of(batch) -> list:
+    """The episodes of a collected batch: [horizon] in-process, [workers, horizon] from workers."""
+    return list(batch.unbind(0)) if batch.ndim == 2 else [batch]
+
+
+def learn_from(batch, agents, tcfg: TrainConfig, penalty: float, batched: BatchedDQN | None = None) -> dict[str, float]:
     """One collected episode into every agent's buffer (with its refused actions when
     ``train.refusals``), then ``updates_per_episode`` gradient steps per agent once the buffers hold
-    ``warmup_frames``; the last loss per agent (empty before)."""
+    ``warmup_frames`` (with ``batched``: every agent's step in one call, the weights then written back
+    into the agents), per episode in the batch; the last loss per agent (empty before)."""
     for agent in agents:
         agent.extend(batch, penalty if tcfg.refusals else None)
     losses = {}
     if len(agents[0].buffer) >= tcfg.warmup_frames:
-        for _ in range(tcfg.updates_per_episode):
+        for _ in range(tcfg.updates_per_episode * (batch.shape[0] if batch.ndim == 2 else 1)):
+            if batched is not None:
+                losses = batched.update()
+                continue
             for agent in agents:
                 losses[agent.name] = agent.update()
+        if batched is not None:
+            batched.sync()
     return losses
 
 
@@ -94,6 +112,9 @@ def train_task(cfg: Config) -> dict:
     resume = ckpt.resume_config(cfg) if cfg.train.resume else None
     if resume is not None:
         cfg, path, manifest = resume
+        if cfg.agent.batched or cfg.collector.workers > 1 or cfg.collector.backend != "local":
+            raise ConfigError("train.resume: the run trained with agent.batched=true or worker collectors; resume "
+                              "continues per-agent, in-process runs only")
         state = ckpt.load_state(path)
     stop = StopRequest()
     seed_everything(cfg.seed)
@@ -103,8 +124,8 @@ def train_task(cfg: Config) -> dict:
     done = 0 if resume is None else int(manifest["episode"])
     if resume is not None:  # the new collector's first reset redraws the episode the checkpoint stands in
         env.episode_index = max(0, int(state["env"]["episode_index"]) - 1)
-    agents, selector, collector = make_learner(env, cfg, episodes=max(cfg.train.episodes - done, 1))
-    book = RunBook(cfg, env, agents, selector, optimum, run_dir())
+    agents, selector, collector, batched = make_learner(env, cfg, episodes=max(cfg.train.episodes - done, 1))
+    book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched)
     if resume is not None:
         book.restore(path, manifest, state)
         if state["env"]["t"]:  # mid-episode: the collector carries on from the restored env state
@@ -117,19 +138,24 @@ def train_task(cfg: Config) -> dict:
             book.restore_rng()  # last, so nothing of the set-up draws from them
         book.start_clock()
         try:
-            batches = enumerate(collector, start=done + 1) if done < cfg.train.episodes else ()
-            for episode, batch in batches:
+            episode = done
+            for batch in (collector if done < cfg.train.episodes else ()):
                 book.lap("collect")
-                losses = learn_from(batch, agents, cfg.train, env.penalty)
+                losses = learn_from(batch, agents, cfg.train, env.penalty, batched)
                 book.lap("update")
-                selector.step(episode)
-                tracker.log(book.record(episode, batch, losses), step=episode)
-                if episode % cfg.train.log_every == 0:
-                    tracker.flush()
-                book.lap("logging")
-                if stop.requested or (cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0):
-                    book.checkpoint(episode)
-                book.lap("checkpoint")
+                rows = episodes_of(batch)
+                for row in rows[:cfg.train.episodes - episode]:
+                    episode += 1
+                    selector.step(episode)
+                    tracker.log(book.record(episode, row, losses, per_batch=len(rows)), step=episode)
+                    if episode % cfg.train.log_every == 0:
+                        tracker.flush()
+                    book.lap("logging")
+                    if stop.requested or (cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0):
+                        book.checkpoint(episode)
+                    book.lap("checkpoint")
+                if isinstance(collector, WorkerCollection):
+                    collector.push()  # the new weights and epsilon to the workers
                 stop.check()
             collector.shutdown()
             results = book.finish()

@@ -104,18 +104,23 @@ def learn_from(batch, agents, tcfg: TrainConfig, penalty: float, batched: Batche
     return losses
 
 
+def resumed(cfg: Config):
+    """(the checkpoint's config, its path, manifest and state) of ``train.resume``."""
+    from . import checkpoint as ckpt
+
+    cfg, path, manifest = ckpt.resume_config(cfg)
+    if cfg.agent.batched or cfg.collector.workers > 1 or cfg.collector.backend != "local":
+        raise ConfigError("train.resume: the run trained with agent.batched=true or worker collectors; resume "
+                          "continues per-agent, in-process runs only")
+    return cfg, path, manifest, ckpt.load_state(path)
+
+
 def train_task(cfg: Config) -> dict:
     """Train (or, with ``train.resume``, continue a run from its newest good checkpoint), then evaluate.
     A stop request ends the episode, writes a checkpoint and ends the run interrupted (MLflow KILLED)."""
-    from . import checkpoint as ckpt
-
-    resume = ckpt.resume_config(cfg) if cfg.train.resume else None
+    resume = resumed(cfg) if cfg.train.resume else None
     if resume is not None:
-        cfg, path, manifest = resume
-        if cfg.agent.batched or cfg.collector.workers > 1 or cfg.collector.backend != "local":
-            raise ConfigError("train.resume: the run trained with agent.batched=true or worker collectors; resume "
-                              "continues per-agent, in-process runs only")
-        state = ckpt.load_state(path)
+        cfg, path, manifest, state = resume
     stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)

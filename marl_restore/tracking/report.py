@@ -19,6 +19,7 @@ ran on another host, where this process cannot tell. The greedy baseline is comp
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -48,13 +49,24 @@ def open_store(cfg: Config) -> tuple[str, MlflowClient]:
 
 # params that do not change what a run learns: where things are, how they are shown, the seed (a group's axis)
 NOT_CONFIG = ("seed", "train.resume", "train.progress", "train.log_every", "train.torch_threads", "train.objective",
-              "train.solution_repeats", "tracking.", "feeders.", "optimum.cache")
+              "train.solution_repeats", "tracking.", "feeders.", "optimum.")
+
+
+@functools.cache
+def _base_params() -> dict[str, str]:
+    from ..config import compose
+    from .store import training_params
+
+    return training_params(compose())
 
 
 def config_hash(params: dict[str, str]) -> str:
-    """SHA-256 of a run's logged config minus the seed and paths: runs with the same hash pool over seeds."""
-    kept = {k: v for k, v in params.items()
-            if not any(k == n or (n.endswith(".") and k.startswith(n)) for n in NOT_CONFIG)}
+    """SHA-256 of a run's logged config minus the seed, paths and optimum options, and minus keys at
+    today's base default (so a key added to the schema since a run does not split it from newer runs):
+    runs with the same hash pool over seeds."""
+    base = _base_params()
+    kept = {k: v for k, v in params.items() if base.get(k) != v
+            and not any(k == n or (n.endswith(".") and k.startswith(n)) for n in NOT_CONFIG)}
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
@@ -118,17 +130,21 @@ def run_results(client: MlflowClient, run_id: str, folder: Path) -> dict | None:
 def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: Path):
     """(the grid a run trained on: its logged config's feeder section, this machine's feeder files; None
     and why when the run's config is absent or unreadable)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from ..config import FeederConfig, merged
     from ..grid import RestorationGrid
-    from ..policies.load import run_config
 
     path = run_file(client, run.run_id, "config.yaml", folder)
     if path is None:
         return None, f"run {run.run_id} logged no config.yaml"
-    try:
-        trained = run_config(path.parent)
-    except ConfigError as exc:
-        return None, f"the config.yaml of run {run.run_id} does not fit today's schema ({exc})"
-    return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=trained.feeder)), None
+    try:  # only its feeder section: keys elsewhere in the schema may have changed since the run
+        logged = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        feeder = merged(FeederConfig, f"{path}: feeder.", dataclasses.asdict(cfg.feeder), logged["feeder"])
+    except (OSError, KeyError, TypeError, OmegaConfBaseException, ConfigError) as exc:
+        return None, f"the config.yaml of run {run.run_id} has no usable feeder section ({exc})"
+    return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=feeder)), None
 
 
 def greedy_baseline(grid, optimum_weighted: float | None) -> tuple[dict, list[float]]:

@@ -1,5 +1,5 @@
 """The bookkeeping of one training run, so that the training loop reads top to bottom: per-episode
-metrics, the periodic greedy decentralized check with the best-checked policy kept, checkpoints, the
+metrics, the periodic check of the learned policy without exploration with the best-checked policy kept, checkpoints, the
 final decentralized evaluation, results.json and the run's artifacts.
 """
 
@@ -105,7 +105,7 @@ class RunBook:
         return 1.0 - weighted / best if best else 0.0
 
     def record(self, episode: int, batch, losses: dict[str, float], per_batch: int = 1) -> dict[str, float]:
-        """The episode's metrics (and, every ``eval_every`` episodes, the greedy check's); ``per_batch``:
+        """The episode's metrics (and, every ``eval_every`` episodes, the policy check's); ``per_batch``:
         episodes collected together (workers), frames/s counts all of them from the first one's call."""
         nxt = batch["next"]
         violations = int(nxt["violation"].sum())
@@ -120,7 +120,7 @@ class RunBook:
             f"train/loss/{k}": v for k, v in losses.items()}
         if episode % self.cfg.train.eval_every == 0 or episode == self.cfg.train.episodes:
             self.lap("logging")
-            check = self.greedy_check(episode)
+            check = self.policy_check(episode)
             self.lap("check")
             row.update(check)
             metrics.update({f"check/{k}": v for k, v in check.items()})
@@ -149,21 +149,22 @@ class RunBook:
         grid.set_scenario(active)
         return scenarios
 
-    def greedy_check(self, episode: int) -> dict[str, float]:
-        """The greedy decentralized policy on cached power flows (the case, or the validation scenarios:
-        mean share of each scenario's weighted load restored); keeps the best-checked weights."""
+    def policy_check(self, episode: int) -> dict[str, float]:
+        """The learned decentralized policy without exploration, on cached power flows (the case, or the
+        validation scenarios: mean share of each scenario's weighted load restored); keeps the
+        best-checked weights. (Not the greedy heuristic baseline: the learned policy acting greedily.)"""
         if self.validation is None:
             check = execute(self.env, LearnedPolicy(self.agents), fresh=False)
-            greedy, rejected = check["restored_weighted"], check["rejected"]
-            gap = self.gap(greedy)
-            row = {"greedy_weighted": greedy, "greedy_rejected": rejected, "greedy_gap": gap}
+            value, rejected = check["restored_weighted"], check["rejected"]
+            gap = self.gap(value)
+            row = {"policy_weighted": value, "policy_rejected": rejected, "policy_gap": gap}
             converged = gap <= self.cfg.train.target_gap and not rejected
         else:
-            greedy, rejected = self.validate()
-            row, converged = {"greedy_share": greedy, "greedy_rejected": rejected}, False
+            value, rejected = self.validate()
+            row, converged = {"policy_share": value, "policy_rejected": rejected}, False
         if self.converged_at is None and converged:
             self.converged_at = episode
-        score = (-rejected, greedy)
+        score = (-rejected, value)
         if self.cfg.train.keep_best and (self.best is None or score >= self.best[0]):  # ties: the later policy
             self.best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in self.agents])
         return row

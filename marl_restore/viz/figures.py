@@ -18,9 +18,9 @@ def training_curve(history: list[dict], optimum_weighted: float, path: Path, tit
     ax1.set_ylabel("cumulative reward")
     ax1.legend(loc="lower right")
     ax2.plot(episodes, [h["restored_weighted"] for h in history], lw=0.8, label="end of episode (exploring)")
-    greedy = [(h["episode"], h["greedy_weighted"]) for h in history if h.get("greedy_weighted") is not None]
-    if greedy:
-        ax2.plot(*zip(*greedy), "o-", ms=3, label="greedy decentralized policy")
+    checks = [(h["episode"], h["policy_weighted"]) for h in history if h.get("policy_weighted") is not None]
+    if checks:
+        ax2.plot(*zip(*checks), "o-", ms=3, label="learned policy, no exploration (check)")
     ax2.axhline(optimum_weighted, color="k", ls="--", lw=1, label="optimum")
     ax2.set_xlabel("episode")
     ax2.set_ylabel("weighted restored load (kW)")

@@ -141,7 +141,7 @@ def test_training_run_is_tracked_in_mlflow(short_run):
     namespaces = {k.split("/")[0] for k in run.data.metrics}
     assert namespaces == {"train", "check", "final", "time"}
     for metric in ("train/restored_kw", "train/violations", "train/epsilon", "train/loss/mg1", "train/loss/mg2",
-                   "train/frames_per_s", "check/greedy_weighted", "check/greedy_gap", "final/optimality_gap",
+                   "train/frames_per_s", "check/policy_weighted", "check/policy_gap", "final/optimality_gap",
                    "final/solution_seconds", "time/update_s", "time/collect_s", "time/power_flows"):
         assert metric in run.data.metrics, metric
     assert not {"agents", "masked", "seed", "available_kw", "final/agents", "final/seed"} & set(run.data.metrics)

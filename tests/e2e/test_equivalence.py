@@ -55,6 +55,9 @@ def test_training_is_the_same_without_any_cache(tmp_path):
                 "final_policy_value", "closed_breakers", "frames"):
         assert cached[key] == uncached[key], key
     assert [s["actions"] for s in cached["sequence"]] == [s["actions"] for s in uncached["sequence"]]
+    # Pinned end to end (seed 5, 20 episodes, per agent): a refactoring that changes what a seed gives fails here.
+    assert (cached["restored_weighted"], cached["closed_breakers"], cached["frames"]) == (
+        15670.0, ["cb645", "cb634", "cb671"], 200)
 
 
 def test_a_degenerate_random_scenario_is_the_fixed_case(tmp_path):

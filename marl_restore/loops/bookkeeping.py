@@ -59,6 +59,7 @@ class RunBook:
             "optimum_weighted": optimum["optimum_weighted"], "optimum_kw": optimum["optimum_kw"],
             "optimum_rated_kw": optimum["optimum_rated_kw"],
             "optimum_pct_of_generation": optimum["optimum_pct_of_generation"],
+            "optimum_status": optimum.get("status"), "optimum_upper_bound_weighted": optimum.get("upper_bound_weighted"),
             "optimum_closed_breakers": optimum["closed_breakers"], "status": "running", "episodes": 0,
         }
         self.history: list[dict] = []
@@ -336,7 +337,8 @@ class RunBook:
         r, o = self.results, self.optimum
         return (f"{r['experiment']}: restored {r['restored_weighted']:.1f} weighted | {r['restored_rated_kw']:.1f} kW "
                 f"rated ({r['restored_pct_of_generation']:.2f}% of {r['available_kw']:.0f} kW), optimum "
-                f"{o['optimum_weighted']:.1f} weighted | {o['optimum_rated_kw']:.1f} kW rated ({o['method']}), gap "
+                f"{o['optimum_weighted']:.1f} weighted | {o['optimum_rated_kw']:.1f} kW rated ({o['method']}, "
+                f"{o.get('status')}), gap "
                 f"{r['optimality_gap']:.4f}, violations train/eval {r['violations_train']}/{r['violations_eval']} "
                 f"({r['rejected_eval']} rejected), {r['train_seconds']:.1f} s; run {self.out}, MLflow run "
                 f"{r['mlflow_run_id']} in {r['tracking_uri']}")

@@ -83,11 +83,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     ``milp``: MILP options over the conf/config.yaml defaults (MILPConfig's fields).
     The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
     """
-    method = resolve_method(grid, method, max_states)
-    opts = milp_options(milp)
-    # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
-    key = cache_key(grid, method, opts if method == "milp" else {})
-    path = entry_path(grid, method, key)
+    method, opts, key, path = _cache_slot(grid, max_states, method, milp)
     entry = read_entry(path, key) if use_cache else None
     if entry is not None:
         return {**entry, "cached": True}
@@ -106,6 +102,22 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
         write_entry(path, summary)
     summary["cached"] = False
     return summary
+
+
+def _cache_slot(grid: RestorationGrid, max_states: int, method: str, milp: dict | None):
+    """(method, MILP options, cache key, entry path) of an optimum request."""
+    method = resolve_method(grid, method, max_states)
+    opts = milp_options(milp)
+    # Enumeration is exact: no option changes its answer (max_states only gates it, or picks the method).
+    key = cache_key(grid, method, opts if method == "milp" else {})
+    return method, opts, key, entry_path(grid, method, key)
+
+
+def cached_optimum(grid: RestorationGrid, cfg: Config) -> dict | None:
+    """The cached optimum summary for the config's ``optimum`` section, or None (nothing is solved)."""
+    opt = cfg.optimum
+    _, _, key, path = _cache_slot(grid, opt.max_enumeration_states, opt.method, dataclasses.asdict(opt.milp))
+    return read_entry(path, key)
 
 
 def _recheck(grid: RestorationGrid, summary: dict) -> None:

@@ -171,10 +171,14 @@ def case_summary(runs: list[table.RunRecord], results: dict[str, dict | None]) -
         return sum(values) / len(values) if values else None
 
     kws = [float(r.tags["available_kw"]) for r in runs if r.tags.get("available_kw")]
-    methods = sorted({results[r.run_id].get("method") for r in runs if results.get(r.run_id)} - {None})
+    def logged(key):
+        return sorted({results[r.run_id].get(key) for r in runs if results.get(r.run_id)} - {None})
+
+    bounds = logged("optimum_upper_bound_weighted")
     return {"available_kw": kws[0] if kws else None, "optimum_weighted": mean("optimum_weighted"),
             "optimum_rated_kw": mean("optimum_rated_kw"), "optimum_pct_of_generation": mean("optimum_pct_of_generation"),
-            "method": ", ".join(methods) or None}
+            "method": ", ".join(logged("method")) or None, "status": ", ".join(logged("optimum_status")) or None,
+            "upper_bound_weighted": bounds[-1] if bounds else None}
 
 
 def curves(client: MlflowClient, runs: list[table.RunRecord]) -> list[list[float]]:
@@ -260,8 +264,10 @@ REPORT_TERMS = (
     "its Table I; it reports no weighted load, optimum or baseline.\n")
 
 GREEDY_TERMS = (
-    "The optimum is what the training runs logged (`final/optimum_*`) with its method: enumeration is "
-    "exhaustive over breaker states; a MILP answer is within its MIP gap and re-checked in OpenDSS. The greedy "
+    "The optimum is what the training runs logged (`final/optimum_*`) with its method and proof status: "
+    "enumeration is exhaustive over breaker states; a MILP answer is `optimal` when its bound meets the "
+    "OpenDSS-checked answer within 1e-4, `bounded` when the time budget ended first (the answer is feasible, "
+    "nothing beats the bound; the gap columns are then against the answer, not a proven optimum). The greedy "
     "baseline (`marl_restore/policies/greedy.py`, centralized look-ahead) is computed by this report on the "
     "same case, each state checked in OpenDSS before it is switched to; its time is planning plus the checked "
     "execution, measured on the machine that wrote the report.\n")
@@ -296,6 +302,12 @@ def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, 
             notes.append(f"{feeder}: {why}: no greedy baseline, no map")
         else:
             case["greedy"], greedy_steps = greedy_baseline(grid, case["optimum_weighted"])
+            if case["status"] is None:  # runs from before results.json carried it: the optimum cache, if it holds it
+                from ..optimum import cached_optimum
+
+                entry = cached_optimum(grid, cfg)
+                if entry is not None and abs(entry["optimum_weighted"] - (case["optimum_weighted"] or 0)) < 1e-6:
+                    case["status"], case["upper_bound_weighted"] = entry.get("status"), entry.get("upper_bound_weighted")
         figures += feeder_figures(client, feeder, groups, results, case, grid, greedy_steps, out)
     return cases, figures, notes
 

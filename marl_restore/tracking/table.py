@@ -148,9 +148,17 @@ def training_markdown(rows: dict[tuple[str, str], dict], feeders: list[str]) -> 
     return "\n".join(lines)
 
 
+def optimum_label(case: dict) -> str:
+    """Method and proof status; a bounded answer names its bound (it is not called an optimum)."""
+    text = f"{case.get('method') or 'n/a'}, {case.get('status') or 'status not logged'}"
+    if case.get("status") == "bounded" and case.get("upper_bound_weighted") is not None:
+        text += f" (bound {case['upper_bound_weighted']:.1f})"
+    return text
+
+
 def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
     """Per feeder (case): the available generation, the optimum the runs logged, the greedy baseline."""
-    lines = ["| Feeder | Generation (kW) | Optimum weighted (kW) | Optimum, % of generation | Optimum method | "
+    lines = ["| Feeder | Generation (kW) | Optimum weighted (kW) | Optimum, % of generation | Method, status | "
              "Greedy weighted (kW) | Greedy, % of generation | Greedy gap (%) | Greedy solution time (s) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for feeder in feeders:
@@ -164,7 +172,7 @@ def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
             return "n/a" if d.get(key) is None else f"{scale * d[key]:.{digits}f}"
 
         lines.append(f"| {feeder} | {num(c, 'available_kw', 0)} | {num(c, 'optimum_weighted', 1)} | "
-                     f"{num(c, 'optimum_pct_of_generation', 2)} | {c.get('method') or 'n/a'} | "
+                     f"{num(c, 'optimum_pct_of_generation', 2)} | {optimum_label(c)} | "
                      f"{num(g, 'restored_weighted', 1)} | {num(g, 'restored_pct_of_generation', 2)} | "
                      f"{num(g, 'gap', 2, 100.0)} | {num(g, 'seconds', 3)} |")
     return "\n".join(lines)

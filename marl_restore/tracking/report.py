@@ -217,7 +217,8 @@ def feeder_figures(client, feeder: str, groups: dict[tuple[str, str], list[table
         series["greedy (centralized)"] = (len(cells), greedy_steps)
     if series and case.get("available_kw"):
         paths.append(execution_plot(series, case["available_kw"], case.get("optimum_rated_kw"),
-                                    out / f"execution_{feeder}.png", f"{feeder}: restored load per step (OpenDSS)"))
+                                    out / f"execution_{feeder}.png", f"{feeder}: restored load per step (OpenDSS)",
+                                    "best known (bounded)" if case.get("status") == "bounded" else "optimum"))
     if grid is not None and "map" in finals:
         paths.append(final_map(grid, *finals["map"], out / f"map_{feeder}.png"))
     return paths

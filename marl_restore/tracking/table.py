@@ -31,7 +31,7 @@ QUANTITIES = ("solution_seconds", "restored_pct_of_generation", "restored_weight
 def convergence_text(runs: list["RunRecord"]) -> str:
     """The report's definition of convergence, with the target gap(s) the runs trained with."""
     gaps = sorted({r.params.get("train.target_gap", "?") for r in runs})
-    return ("A run **converged** when, at one of its periodic greedy checks during training (every "
+    return ("A run **converged** when, at one of its periodic checks during training (every "
             "`train.eval_every` episodes, the decentralized policy executed without exploration), it came within "
             f"`train.target_gap` (here {', '.join(gaps)}) of the optimum's weighted restored load with no rejected "
             "joint action (MLflow metric `final/episodes_to_converge` logged). **NC**: no seed of the experiment "

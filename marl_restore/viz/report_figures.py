@@ -66,7 +66,7 @@ def training_curves(panels: dict[str, dict[bool, list[list[float]]]], path: Path
 
 
 def execution_plot(series: dict[str, tuple[int, list[float]]], available_kw: float, optimum_rated_kw: float | None,
-                   path: Path, title: str) -> Path:
+                   path: Path, title: str, optimum_label: str = "optimum") -> Path:
     """Restored kW (OpenDSS) per execution step, step 0 the post-outage state, one line per policy (a dot
     where its sequence ends; ``series``: label -> (style index, values), so a policy keeps its colour from
     feeder to feeder), against the available generation (and the optimum's rated load)."""
@@ -79,7 +79,7 @@ def execution_plot(series: dict[str, tuple[int, list[float]]], available_kw: flo
         ax.plot(len(values) - 1, values[-1], "o", ms=4, color=colour)
     ax.axhline(available_kw, color="tab:red", ls=":", lw=1.2, label=f"available generation {available_kw:.0f} kW")
     if optimum_rated_kw is not None:
-        ax.axhline(optimum_rated_kw, color="k", ls="--", lw=0.8, label=f"optimum, rated {optimum_rated_kw:.0f} kW")
+        ax.axhline(optimum_rated_kw, color="k", ls="--", lw=0.8, label=f"{optimum_label}, rated {optimum_rated_kw:.0f} kW")
     ax.set_xlabel("step")
     ax.set_ylabel("restored load (kW)")
     ax.set_ylim(bottom=0)

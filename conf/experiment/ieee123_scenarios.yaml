@@ -13,7 +13,13 @@ env:
   masked: true
   single_agent: false
   observation: local
+  mask_check: budget
+agent:
+  batched: true
 train:
   episodes: 3000
   eps_decay: 0.002
   eval_every: 25
+# Speed settings that trained 3000 episodes in 10.3 min on 2 cores (three seeds at once): masks from the
+# exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
+# every agent updated in one batched call.

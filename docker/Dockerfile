@@ -1,11 +1,14 @@
 # CPU image. Not built in CI (no Docker engine there); linted with hadolint.
-#   docker build -f docker/Dockerfile -t marl_restore .
+#   docker build -f docker/Dockerfile --build-arg TORCH_INDEX_URL=<PyTorch's CPU wheel index> -t marl_restore .
 #   docker run --rm --user "$(id -u):$(id -g)" -v "$PWD/data:/data" marl_restore +experiment=ieee13_masked
 # docker/compose.yaml runs it against an MLflow tracking server.
 FROM python:3.11-slim
 
-# torch alone from PyTorch's CPU wheel index: torch==2.13.0 from the default index is the multi-GB CUDA build.
-RUN pip install --no-cache-dir "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu
+# torch alone from PyTorch's CPU wheel index (its URL as a build argument, from PyTorch's install page):
+# torch==2.13.0 from the default index is the multi-GB CUDA build.
+ARG TORCH_INDEX_URL
+RUN test -n "$TORCH_INDEX_URL" || { echo "error: build with --build-arg TORCH_INDEX_URL=<PyTorch's CPU wheel index>"; exit 1; } \
+    && pip install --no-cache-dir "torch==2.13.0" --index-url "$TORCH_INDEX_URL"
 
 WORKDIR /app
 COPY pyproject.toml README.md ./

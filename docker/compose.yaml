@@ -8,6 +8,8 @@ services:
     build:
       context: ..
       dockerfile: docker/Dockerfile
+      args:
+        TORCH_INDEX_URL: ${TORCH_INDEX_URL:-}   # PyTorch's CPU wheel index; the build refuses an empty one
     entrypoint: ["mlflow", "server"]
     # sqlite backend and artifacts on a volume; clients upload artifacts through the server.
     # --allowed-hosts: MLflow 3 rejects Host headers other than localhost and private IPs (the trainer sends mlflow:5000).

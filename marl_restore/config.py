@@ -99,10 +99,13 @@ class AgentConfig:
     tau: float = number(gt=0, le=1)
     grad_clip: float = number(gt=0)
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
+    network: str = choice("mlp", "breakers")  # agents/networks.py
 
     def check(self) -> str | None:
         if self.buffer_size < self.batch_size:
             return f"buffer_size: {self.buffer_size} is below batch_size {self.batch_size}"
+        if self.batched and self.network != "mlp":
+            return f"batched: stacks MLP Q-networks only, not network '{self.network}' (set agent.batched=false)"
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Independent DQN agents: per agent a Q-network, a target network, a replay buffer, a DQNLoss.
 
-A thin layer over TorchRL: ``MLP`` + ``QValueActor`` (masked greedy head), ``DQNLoss`` (target
+A thin layer over TorchRL: a Q-network (:mod:`.networks`) + ``QValueActor`` (masked greedy head), ``DQNLoss`` (target
 network, optional double DQN), ``HardUpdate``/``SoftUpdate``, ``TensorDictReplayBuffer``.
 """
 
@@ -11,21 +11,21 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.modules import MLP, QValueActor
+from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ..config import AgentConfig
+from .networks import make_qnet
 
 
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
-    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig):
+    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig, layout: dict | None = None):
         self.name, self.cfg = name, cfg
         self.obs_key, self.mask_key = (name, "observation"), (name, "action_mask")
         self.action_key, self.value_key = (name, "action"), (name, "action_value")
-        self.qnet = MLP(in_features=n_obs, out_features=n_actions, num_cells=list(cfg.hidden),
-                        activation_class=torch.nn.ReLU)
+        self.qnet = make_qnet(cfg.network, n_obs, n_actions, cfg.hidden, layout)
         self.actor = QValueActor(
             self.qnet, in_keys=[self.obs_key], spec=action_spec, action_space="categorical",
             action_key=self.action_key, action_value_key=self.value_key,
@@ -108,5 +108,7 @@ def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     for group in env.group_names:
         obs_spec = env.observation_spec[group, "observation"]
         action_spec = env.full_action_spec[group, "action"]
-        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg))
+        layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
+                  "noop": env.noop}
+        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
     return agents

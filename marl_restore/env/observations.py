@@ -7,6 +7,9 @@ of the section behind it (kW, over the group's DER kW rating) and that section's
 and its present output as a fraction of what is available. DERs in one island share demand in
 proportion to available kW (droop), so that output fraction is the island's loading: a local
 measurement of the shared budget that needs no communication.
+
+Each agent also knows its microgrid's fixed layout (:meth:`Observer.parents`): which of its breakers
+hangs behind which, as an operator knows the one-line diagram of the microgrid he runs.
 """
 
 from __future__ import annotations
@@ -31,6 +34,13 @@ class Observer:
     def size(self, group: str) -> int:
         n = len(self.actions.group_breakers[group])
         return n if self.kind == "paper" else 4 * n + 2 * len(self.group_ders[group])
+
+    def parents(self, group: str) -> list[int]:
+        """Per own breaker, the local index of the own breaker whose far section it hangs on, or -1."""
+        behind = {far: b for b, (_, far) in enumerate(self.grid.breaker_sections)}
+        breakers = self.actions.group_breakers[group]
+        local = {b: i for i, b in enumerate(breakers)}
+        return [local.get(behind.get(self.grid.breaker_sections[b][0]), -1) for b in breakers]
 
     def refresh(self) -> None:
         """Per-scenario facts (call after ``grid.set_scenario``): demand, weights, out-of-service flags."""

@@ -70,6 +70,8 @@ def make_learner(env, cfg: Config, episodes: int | None = None):
     selector = make_selector(env, cfg, cfg.seed)
     episodes = tcfg.episodes if episodes is None else episodes
     if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs in each worker's env
+        if cfg.agent.network != "mlp":
+            raise ConfigError(f"collector: worker collectors ship MLP weights only, not agent.network={cfg.agent.network}")
         return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes), batched
     q_values = [BatchedQValues.of(batched)] if batched else [a.actor for a in agents]
     policy = TensorDictSequential(*q_values, selector)

@@ -104,13 +104,7 @@ class GreedyLocal:
         if env.observer.kind != "local":
             raise ValueError("greedy_local reads the local observation: build the env with env.observation=local")
         self.env = env
-        grid = env.grid
-        behind = {far: b for b, (_, far) in enumerate(grid.breaker_sections)}
-        self.parent = {}  # group -> local index -> local index of the breaker it hangs behind (same group)
-        for g, breakers in env.group_breakers.items():
-            local = {b: i for i, b in enumerate(breakers)}
-            up = {i: behind.get(grid.breaker_sections[b][0]) for i, b in enumerate(breakers)}
-            self.parent[g] = {i: local[p] for i, p in up.items() if p in local}
+        self.parent = {g: {i: p for i, p in enumerate(env.observer.parents(g)) if p >= 0} for g in env.group_names}
 
     def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
         n = len(self.env.group_breakers[group])

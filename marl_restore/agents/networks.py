@@ -1,0 +1,82 @@
+"""Q-networks an agent can use (``agent.network``).
+
+``mlp``: TorchRL's ``MLP`` over the whole observation, one output per action (the paper's).
+
+``breakers``: one small MLP shared by all of the agent's breakers scores each breaker's close and open
+from that breaker's own features (``env.observation=local``), so what it learns about one breaker
+(close it when its section's demand fits the island's spare capacity, weight first) holds for the
+others and for demands, weights and capacities it never saw. Per breaker: status, out of service,
+section demand, section weight, their product, the open demand and weighted demand of its subtree
+(it and every own breaker hanging behind it), whether the breaker it hangs on is closed (1 at the
+microgrid's edge), and a one-hot of its index (so breakers may still differ); per agent, shared by
+its breakers: its DERs' mean available fraction, mean and largest output fraction, and the spare
+share of its rating (available times unused). Outputs in the env's order [close b0, open b0, ...],
+then the no-op's value (from the per-agent features) when the env has one.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchrl.modules import MLP
+
+from ..errors import ConfigError
+
+NETWORKS = ("mlp", "breakers")
+
+
+class BreakerQNet(torch.nn.Module):
+    """Per-breaker Q-values of one agent from its ``local`` observation and its microgrid's layout."""
+
+    def __init__(self, parents: list[int], n_ders: int, hidden: list[int], noop: bool):
+        super().__init__()
+        n = self.n = len(parents)
+        self.n_ders, self.noop = n_ders, noop
+        subtree = torch.zeros(n, n)  # subtree[i, j] = 1: breaker j is i or hangs behind i
+        parent = torch.zeros(n, n)  # parent[i, p] = 1: breaker i hangs on p's far section
+        for j in range(n):
+            k = j
+            while k >= 0:
+                subtree[k, j] = 1.0
+                k = parents[k]
+            if parents[j] >= 0:
+                parent[j, parents[j]] = 1.0
+        self.register_buffer("subtree", subtree)
+        self.register_buffer("parent", parent)
+        self.register_buffer("edge", (parent.sum(-1) == 0).float())
+        self.register_buffer("index", torch.eye(n))
+        self.score = MLP(in_features=8 + 4 + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
+        self.stop = MLP(in_features=4, out_features=1, num_cells=list(hidden), activation_class=torch.nn.ReLU) \
+            if noop else None
+
+    def context(self, obs: torch.Tensor) -> torch.Tensor:
+        """[..., 4]: mean available, mean output, largest output, spare share of the agent's DERs."""
+        n, d = self.n, self.n_ders
+        if d == 0:
+            return obs.new_zeros(*obs.shape[:-1], 4)
+        available, output = obs[..., 4 * n:4 * n + d], obs[..., 4 * n + d:4 * n + 2 * d]
+        return torch.stack([available.mean(-1), output.mean(-1), output.amax(-1),
+                            (available * (1 - output)).mean(-1)], -1)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        n = self.n
+        status, out, demand, weight = (obs[..., k * n:(k + 1) * n] for k in range(4))
+        open_demand = (1 - status) * demand
+        per_breaker = torch.stack([
+            status, out, demand, weight, demand * weight,
+            open_demand @ self.subtree.T, (open_demand * weight) @ self.subtree.T,
+            status @ self.parent.T + self.edge.expand_as(status)], -1)
+        context = self.context(obs)
+        shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, 4)
+        index = self.index.expand(*obs.shape[:-1], n, n)
+        q = self.score(torch.cat([per_breaker, shared, index], -1)).flatten(-2)
+        return torch.cat([q, self.stop(context)], -1) if self.stop is not None else q
+
+
+def make_qnet(network: str, n_obs: int, n_actions: int, hidden: list[int], layout: dict | None = None) -> torch.nn.Module:
+    """The agent's Q-network; ``layout`` (``breakers``): its breakers' ``parents``, ``n_ders``, ``noop``."""
+    if network == "mlp":
+        return MLP(in_features=n_obs, out_features=n_actions, num_cells=list(hidden), activation_class=torch.nn.ReLU)
+    net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout["noop"])
+    if 4 * net.n + 2 * net.n_ders != n_obs or 2 * net.n + layout["noop"] != n_actions:
+        raise ConfigError(f"agent.network: breakers needs env.observation=local ({n_obs} inputs, {n_actions} actions)")
+    return net

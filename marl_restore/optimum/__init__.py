@@ -4,7 +4,8 @@ small cases (``enumerate.py``), the bound MILP with its OpenDSS proof loop above
 ``bounded`` (the budget ended first: ``upper_bound_weighted`` bounds every state) or ``infeasible``.
 
 Results are cached in the user cache (``cache.py``) so training runs compare against the same number
-without recomputing it.
+without recomputing it. :class:`ScenarioOptima` solves one grid's scenarios one after another with the
+MILP built once and warm-started (task=evaluate, task=benchmark).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from .enumerate import enumerate_optimum
 
 __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
            "optimum_from_config", "optimum_summary", "optimum_task", "read_entry", "resolve_method", "solve_optimum",
-           "write_entry"]
+           "ScenarioOptima", "write_entry"]
 
 METHODS = ("auto", "enumeration", "milp")
 
@@ -76,11 +77,12 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
 
 
 def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: bool = True,
-                  method: str = "auto", milp: dict | None = None) -> dict:
+                  method: str = "auto", milp: dict | None = None, reuse: "ScenarioOptima | None" = None) -> dict:
     """The optimum summary for this grid's spec and scenario, from the cache when it was computed before.
 
     ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
     ``milp``: MILP options over the conf/config.yaml defaults (MILPConfig's fields).
+    ``reuse``: the MILP of :class:`ScenarioOptima` (built once, warm-started) instead of a fresh one.
     The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
     """
     method, opts, key, path = _cache_slot(grid, max_states, method, milp)
@@ -93,7 +95,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     else:
         from .milp import solve_milp
 
-        found = solve_milp(grid, **opts)
+        found = reuse.milp(opts) if reuse is not None else solve_milp(grid, **opts)
     summary = plain(optimum_summary(grid, found))
     _recheck(grid, summary)
     summary["seconds"] = time.perf_counter() - start
@@ -102,6 +104,37 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
         write_entry(path, summary)
     summary["cached"] = False
     return summary
+
+
+class ScenarioOptima:
+    """The optimum of ``grid``'s active scenario, called once per scenario: ``solve_optimum`` with its
+    cache consulted and written exactly as there (same key), but the MILP's network and island models
+    read and built at the first MILP solve and reused for every later scenario (``Network.refresh``,
+    ``IslandModel.set_scenario``: the rows of a fresh build), and ``warm_start(grid)`` (a feasible
+    breaker state, e.g. the greedy's; called only when a MILP solve is due) as the first answer and
+    HiGHS's first incumbent. The proof is the fresh solve's: status, bound and gap rule unchanged."""
+
+    def __init__(self, grid: RestorationGrid, max_states: int = 1 << 20, use_cache: bool = True,
+                 method: str = "auto", milp: dict | None = None, warm_start=None):
+        self.grid, self.max_states, self.use_cache, self.method = grid, max_states, use_cache, method
+        self.options, self.warm_start = milp, warm_start
+        self.net = self.models = None
+
+    @classmethod
+    def from_config(cls, grid: RestorationGrid, cfg: Config, warm_start=None) -> "ScenarioOptima":
+        opt = cfg.optimum
+        return cls(grid, opt.max_enumeration_states, opt.cache, opt.method, dataclasses.asdict(opt.milp), warm_start)
+
+    def __call__(self) -> dict:
+        return solve_optimum(self.grid, self.max_states, self.use_cache, self.method, self.options, reuse=self)
+
+    def milp(self, opts: dict) -> dict:
+        from .milp import solve_milp
+
+        start = None if self.warm_start is None else tuple(self.warm_start(self.grid))
+        found = solve_milp(self.grid, **opts, net=self.net, models=self.models, start=start)
+        self.net, self.models = found["network"], found["models"]
+        return found
 
 
 def _cache_slot(grid: RestorationGrid, max_states: int, method: str, milp: dict | None):

@@ -21,7 +21,6 @@ from .network import Network, ScenarioData
 POLYGON_SIDES = 16  # outer polygon of an apparent-power disc: each side is a valid inequality
 INF = highspy.kHighsInf
 START_POINTS = (0.25, 0.5, 0.75, 1.0)  # tangents of the loss bound at these fractions of every section on
-MAX_TANGENTS = 200  # tangent points carried over from earlier scenarios
 
 
 class IslandModel:
@@ -30,6 +29,7 @@ class IslandModel:
         self.h = highspy.Highs()
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("mip_rel_gap", gap)
+        self.h.setOptionValue("mip_improving_solution_save", True)  # every incumbent: candidates beside the best
         self.h.changeObjectiveSense(highspy.ObjSense.kMaximize)
         self.e = {s: self._col(0.0, 1.0, integer=True) for s in self.island.sections}
         self._der_columns()
@@ -38,7 +38,7 @@ class IslandModel:
         self._der_rows()
         self._loss_rows()
         self.cuts: list[tuple[dict[int, float], float]] = []  # (section -> coefficient, lower bound)
-        self.tangent_points: list[dict[int, float]] = []  # section -> value; valid in every scenario
+        self.tangent_points: list[dict[int, float]] = []  # section -> value; this scenario's candidates
         self.dynamic_rows = 0  # cuts and tangents, the last rows of the model
         self.solve_seconds = 0.0
         self.set_scenario(data)
@@ -164,10 +164,11 @@ class IslandModel:
         """Costs, demand coefficients, DER limits and out-of-service sections of ``data``."""
         h, isl, grid = self.h, self.island, self.net.grid
         self.data = data
-        if self.dynamic_rows:  # cuts hold for the scenario that earned them only; tangents are rebuilt
-            n, k = h.getNumRow(), self.dynamic_rows
+        self.solve_seconds = 0.0
+        if self.dynamic_rows:  # cuts hold for the scenario that earned them only; so the model is a
+            n, k = h.getNumRow(), self.dynamic_rows  # fresh build's, tangents start from START_POINTS again
             h.deleteRows(k, np.arange(n - k, n, dtype=np.int32))
-            self.cuts, self.dynamic_rows = [], 0
+            self.cuts, self.tangent_points, self.dynamic_rows = [], [], 0
         for s, c in self.e.items():
             h.changeColCost(c, float(data.weight[s]))
             h.changeColBounds(c, 0.0, 0.0 if s in data.forbidden else 1.0)
@@ -184,7 +185,7 @@ class IslandModel:
         if self.groups is not None:
             self._flow_coef = self._flows()
             allowed = [s for s in isl.sections if s not in data.forbidden]
-            for point in [{s: f for s in allowed} for f in START_POINTS] + self.tangent_points[-MAX_TANGENTS:]:
+            for point in [{s: f for s in allowed} for f in START_POINTS]:
                 self._tangent_rows(point)
         for i in isl.ders:
             h.changeColBounds(self.p[i], 0.0, float(data.der_kw[i]))
@@ -204,9 +205,15 @@ class IslandModel:
                 h.changeRowBounds(row, -INF, float(radius))
 
     # ------------------------------------------------------------------ solve and cuts
-    def solve(self, time_limit: float) -> tuple[set[int], float, float] | None:
-        """(energized controllable sections, objective, dual bound), or None when infeasible."""
+    def solve(self, time_limit: float, start: set[int] | None = None) -> tuple[set[int], float, float] | None:
+        """(energized controllable sections, objective, dual bound), or None when infeasible. ``start``:
+        sections of an OpenDSS-feasible state, HiGHS's first incumbent (it completes the continuous
+        columns; a start that breaks a row is dropped by HiGHS). ``pool`` then holds every incumbent
+        HiGHS found on the way, best last."""
         self.h.setOptionValue("time_limit", max(float(time_limit), 0.01))
+        if start is not None:
+            cols = np.array(list(self.e.values()), dtype=np.int32)
+            self.h.setSolution(len(cols), cols, np.array([float(s in start) for s in self.e]))
         start = time.perf_counter()
         self.h.run()
         self.solve_seconds += time.perf_counter() - start
@@ -218,6 +225,7 @@ class IslandModel:
             raise RuntimeError(f"HiGHS stopped without a solution: {self.h.modelStatusToString(status)}")
         col = np.asarray(self.h.getSolution().col_value)
         on = {s for s, c in self.e.items() if col[c] > 0.5}
+        self.pool = [{s for s, c in self.e.items() if x.col_value[c] > 0.5} for x in self.h.getSavedMipSolutions()]
         self.last_loss = float(col[self.loss_p])
         value = float(sum(self.data.weight[s] for s in on))
         return on, value, max(float(info.mip_dual_bound), value)

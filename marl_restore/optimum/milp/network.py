@@ -1,10 +1,10 @@
 """What the MILP needs from a restoration grid, read through its public methods only.
 
 Static (per feeder, built once): the islands the ties fix, each a tree of breaker sections hanging off
-its always-energized core; the per-phase split of each section's demand (measured at its boundary in
-one reference solve with every breaker closed); the reactive injection of each section's shunts.
-Per scenario (:meth:`Network.scenario`): demand lower bounds per section and phase, weights, DER
-limits and the sections behind breakers out of service.
+its always-energized core; the reactive injection of each section's shunts. Per scenario: the
+per-phase split of each section's demand (measured at its boundary in one reference solve with every
+breaker closed, :meth:`Network.refresh`), and (:meth:`Network.scenario`) demand lower bounds per
+section and phase, weights, DER limits and the sections behind breakers out of service.
 """
 
 from __future__ import annotations
@@ -84,6 +84,12 @@ class Network:
     split: np.ndarray  # (n_sections, 3) share of a section's demand on each phase (rows sum to 1 or 0)
     shunt_kvar: np.ndarray  # (n_sections, 3) shunt injection at nominal voltage
     losses: list[LossGroups] = field(default_factory=list)  # per island
+
+    def refresh(self) -> None:
+        """Re-measure the phase split under the grid's active scenario (its load scales move it), as
+        ``read_network`` would: a reused network then gives a fresh build's model."""
+        self.split = _phase_split(self.grid)
+        self.grid.reset()
 
     def scenario(self) -> ScenarioData:
         """The grid's active scenario in the model's terms (every bound a relaxation, docs/optimum.md)."""

@@ -4,7 +4,8 @@ Per island (islands fixed by the ties are electrically independent): solve the i
 its candidate (that island's breakers closed, every other breaker open) in OpenDSS; if it fails, add
 a cut (a cover cut where every violated limit is monotone in added load, a no-good cut on the exact
 island state otherwise, docs/optimum.md) and repair the candidate into the best OpenDSS-feasible
-state the answer search finds. An island is proven when its bound minus its answer is within ``gap``
+state the answer search finds. Every other incumbent HiGHS met on the way that beats the answer is
+checked and cut (or kept) the same way, so a round earns several cuts. An island is proven when its bound minus its answer is within ``gap``
 of its bound. The bound is the MILP's dual bound: valid for OpenDSS as long as every row is a
 relaxation and every cut removes only infeasible states.
 """
@@ -17,7 +18,10 @@ from ...grid import RestorationGrid
 from .model import IslandModel
 from .network import Island, Network, read_network
 
-MONOTONE_DER = ("der_kw:", "der_kva:", "der_phase:")  # more load never lowers a DER's output
+# More load never lowers a DER's kW or kVA (docs/optimum.md). Not a phase current: adding load on one
+# phase can lower another phase's current (IEEE123 networked, test scenario 0 of the random
+# distribution: a state fails der_phase:pv1 and a superset of it passes), so those earn no-good cuts.
+MONOTONE_DER = ("der_kw:", "der_kva:")
 THERMAL = ("line_rating", "transformer_rating")
 TANGENT_TOL = 1e-6  # kW: a candidate's loss column this far below its loss bound earns a tangent
 
@@ -83,6 +87,16 @@ class AnswerSearch:
     def weight(self, on: set[int]) -> float:
         return float(sum(self.model.data.weight[s] for s in on))
 
+    def seed(self, state) -> None:
+        """A warm start: this island's part of an OpenDSS-feasible breaker state (sections whose
+        breaker path from the core is closed), kept when it passes the check here too."""
+        on: set[int] = set()
+        for s in self.island.sections:  # parents before children
+            if state[self.island.breaker[s]] and (self.island.parent[s] in on or self.island.parent[s] in self.island.core):
+                on.add(s)
+        if self.feasible(on):
+            self.offer(on)
+
     def offer(self, on: set[int]) -> None:
         """A feasible state: kept when it beats the best."""
         if self.weight(on) > self.value + 1e-9:
@@ -107,55 +121,81 @@ class AnswerSearch:
             on = on | {added}
 
 
-def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadline: float) -> dict | None:
-    """One MILP solve and check of island ``k``; None when its model is infeasible."""
-    found = model.solve(deadline - time.perf_counter())
+def _check(net: Network, k: int, model: IslandModel, on: set[int]) -> str | None:
+    """Add the cuts a failed island state earns; their kind, None when it earned none."""
+    cuts, kind = cuts_for(net, k, on, net.grid.explain(island_state(net, k, on)))
+    for terms, lower in cuts:
+        model.add_cut(terms, lower)
+    return kind if cuts else None
+
+
+def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadline: float,
+           warm: bool) -> dict | None:
+    """One MILP solve and check of island ``k``; None when its model is infeasible. ``warm``: the
+    answer so far is HiGHS's first incumbent."""
+    found = model.solve(deadline - time.perf_counter(), search.best if warm else None)
     if found is None:
         return None
     on, value, bound = found
     tangent = model.loss_bound(on) > model.last_loss + TANGENT_TOL
     if tangent:  # the candidate's loss column sits below the bound: a tangent there cuts it off
         model.add_tangent(on)
+    cuts = []
     if search.feasible(on):
         search.offer(on)
-        return {"bound": bound, "cut": None}
-    violations = net.grid.explain(island_state(net, k, on))
-    cuts, kind = cuts_for(net, k, on, violations)
-    for terms, lower in cuts:
-        model.add_cut(terms, lower)
-    search.repair(on)
-    return {"bound": bound, "cut": kind if cuts else None}
+    else:
+        cuts.append(_check(net, k, model, on))
+        search.repair(on)
+    # HiGHS's earlier incumbents (pool, best last) that beat the answer and no cut forbids yet: each
+    # is checked and cut, or kept; only the bound's own candidate gets the repair.
+    for other in sorted({tuple(sorted(p)) for p in model.pool if set(p) != on}, key=lambda p: -search.weight(set(p))):
+        other = set(other)
+        if search.weight(other) <= search.value + 1e-9 or not model.satisfies_cuts(other):
+            continue
+        if search.feasible(other):
+            search.offer(other)
+        else:
+            cuts.append(_check(net, k, model, other))
+    return {"bound": bound, "cuts": [c for c in cuts if c]}
 
 
 def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 900.0, max_rounds: int = 1000,
-               net: Network | None = None, models: list[IslandModel] | None = None) -> dict:
+               net: Network | None = None, models: list[IslandModel] | None = None, start=None) -> dict:
     """The best OpenDSS-feasible state found and the MILP's bound on every state's weighted load.
 
-    ``net``/``models``: built once per feeder and reused across scenarios (``set_scenario`` on each).
+    ``net``/``models``: built once per feeder and reused across scenarios (``Network.refresh`` and
+    ``set_scenario`` on each). ``start``: a breaker state (e.g. the greedy's), the answer search's
+    first answer per island where it passes the check, and HiGHS's first incumbent every round.
     """
-    start = time.perf_counter()
-    deadline = start + time_limit
-    net = net or read_network(grid)
+    begin = time.perf_counter()
+    deadline = begin + time_limit
+    if net is None:
+        net = read_network(grid)
+    else:
+        net.refresh()
     data = net.scenario()
     if models is None:
         models = [IslandModel(net, k, data, gap / 2) for k in range(len(net.islands))]
     else:
         for m in models:
             m.set_scenario(data)
-    build = time.perf_counter() - start
+    build = time.perf_counter() - begin
     post = grid.evaluate(grid.post_outage_state)
     if not post.feasible:  # the cores alone fail: every state holds them (docs/optimum.md)
-        return _result(grid, net, "infeasible", post, 0.0, 0, build, start, {})
+        return _result(grid, net, "infeasible", post, 0.0, 0, build, begin, {"network": net, "models": models})
     searches = [AnswerSearch(net, m, k) for k, m in enumerate(models)]
+    if start is not None:
+        for search in searches:
+            search.seed(start)
     bounds = {k: float("inf") for k in range(len(models))}
     cuts, rounds, open_ = {"cover": 0, "no_good": 0}, 0, set(range(len(models)))
     while open_ and rounds < max_rounds and time.perf_counter() < deadline:
         rounds += 1
         for k in sorted(open_):
-            out = _round(net, k, models[k], searches[k], deadline)
+            out = _round(net, k, models[k], searches[k], deadline, start is not None)
             bounds[k] = searches[k].value if out is None else min(bounds[k], out["bound"])
-            if out is not None and out["cut"]:
-                cuts[out["cut"]] += 1
+            for kind in (out or {}).get("cuts", []):
+                cuts[kind] += 1
             if bounds[k] - searches[k].value <= gap * max(bounds[k], 1e-9):
                 open_.discard(k)
     state = tuple(max(island_state(net, s.k, s.best)[b] for s in searches) for b in range(len(grid.breaker_names)))
@@ -165,8 +205,9 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     status = "optimal" if not open_ and consistent else "bounded"
     solve_seconds = sum(m.solve_seconds for m in models)
     extra = {"cuts": cuts, "cuts_consistent": consistent, "islands": len(models), "milp_solve_seconds": solve_seconds,
-             "verify_seconds": time.perf_counter() - start - build - solve_seconds}
-    return _result(grid, net, status, best, bound, rounds, build, start, extra)
+             "network": net, "models": models,  # for the next scenario of this grid (ScenarioOptima)
+             "verify_seconds": time.perf_counter() - begin - build - solve_seconds}
+    return _result(grid, net, status, best, bound, rounds, build, begin, extra)
 
 
 def _result(grid, net, status, best, bound, rounds, build, start, extra) -> dict:

@@ -48,6 +48,7 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   repeats: 5           # decentralized solutions timed (every step solved fresh); the median is reported
   max_seconds: 60      # cap per measurement (in practice only the naive one reaches it); steps actually done are reported
   lever_repeats: 3     # batched against per-agent updates, 1 against 2 worker processes: runs each (median, spread)
+  optimum_scenarios: 10  # random test-split scenarios: per-scenario optimum, fresh cold MILP against the reused, warm-started one
 
 scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
   split: test

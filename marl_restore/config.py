@@ -181,6 +181,7 @@ class BenchmarkConfig:
     repeats: int = number(ge=1)
     max_seconds: float = number(gt=0)
     lever_repeats: int = number(ge=1)  # runs of each lever figure (batched updates, workers): median and spread
+    optimum_scenarios: int = number(ge=1)  # test-split scenarios of the per-scenario optimum lever (fresh against reused MILP)
 
 
 @dataclass

@@ -8,7 +8,10 @@
 Figures per configuration: env steps/s with a cold and a warm cache (seeded random play, replayed),
 training frames/s (train.py's loop, fully random epsilon), the decentralized solution's seconds
 (every step solved fresh), and once the MILP optimum's seconds against exact enumeration on the
-naive grid when the feeder is small enough. ``speedup`` says how many times faster fast is:
+naive grid when the feeder is small enough. The per-scenario optimum lever: ``benchmark.optimum_scenarios``
+test-split scenarios of the random distribution, each solved by a fresh cold MILP (build and solve,
+as ``solve_optimum``) and by the reused, greedy-warm-started one (``ScenarioOptima``), no result
+cache. ``speedup`` says how many times faster fast is:
 fast / naive for rates, naive / fast for seconds. ``max_seconds`` caps each measurement.
 """
 
@@ -27,7 +30,11 @@ from torchrl.envs.utils import step_mdp
 from ..env import make_env
 from ..grid import RestorationGrid
 from ..config import BenchmarkConfig, Config
-from ..optimum import solve_optimum
+from ..optimum import ScenarioOptima, solve_optimum
+from ..config import ScenarioConfig, merged
+from ..env import sampler
+from ..grid.scenario import draw_scenario
+from ..policies import greedy_plan
 from ..policies import LearnedPolicy, execute
 from ..agents.batched import BatchedDQN
 from .collection import WorkerCollection
@@ -104,6 +111,52 @@ def optimum_figures(fast_grid, naive_grid, cfg: Config) -> dict:
         out.update(enumeration_seconds=time.perf_counter() - start,
                    enumeration_optimum_weighted=found["optimum_weighted"])
     return out
+
+
+def random_scenarios(cfg: Config) -> Config:
+    """``cfg`` with the random scenario distribution: its own when random, else conf/scenario/random.yaml."""
+    if cfg.scenario.kind == "random":
+        return cfg
+    from importlib import resources
+
+    text = resources.files("marl_restore.conf").joinpath("scenario", "random.yaml").read_text()
+    return dataclasses.replace(cfg, scenario=merged(ScenarioConfig, "scenario.", text))
+
+
+def milp_reuse_figures(grid: RestorationGrid, cfg: Config, count: int) -> dict:
+    """Per scenario (``count`` of the random distribution's test split): seconds of a fresh cold MILP
+    (network and models built, no start) and of the reused, greedy-warm-started one, alternating, no
+    result cache; statuses and optima of both (a proof allows them to differ within the gap)."""
+    opt, draws = cfg.optimum, sampler(random_scenarios(cfg), "test", cfg.scenarios.seed)
+    milp = dataclasses.asdict(opt.milp)
+    reused = ScenarioOptima(grid, opt.max_enumeration_states, False, "milp", milp,
+                            warm_start=lambda g: greedy_plan(g)["state"])
+    rows = []
+    for index in range(count):
+        scenario = draw_scenario(grid, draws, index)
+        row = {"scenario": scenario.name}
+        for name, run in (("fresh", lambda: solve_optimum(grid, opt.max_enumeration_states, False, "milp", milp)),
+                          ("reused", reused)):
+            grid.set_scenario(scenario)
+            start = time.perf_counter()
+            found = run()
+            row[name] = {"seconds": time.perf_counter() - start, "status": found["status"],
+                         "optimum_weighted": found["optimum_weighted"],
+                         "upper_bound_weighted": found["upper_bound_weighted"], "rounds": found["milp_rounds"],
+                         "milp_build_seconds": found["milp_build_seconds"],
+                         "milp_solve_seconds": found["milp_solve_seconds"], "verify_seconds": found["verify_seconds"]}
+        rows.append(row)
+        log.info(f"benchmark: optimum {scenario.name}: fresh {row['fresh']['seconds']:.2f} s "
+                 f"({row['fresh']['status']}), reused {row['reused']['seconds']:.2f} s ({row['reused']['status']})")
+    grid.set_scenario(type(scenario)())
+    fresh, reused_s = ([r[k]["seconds"] for r in rows] for k in ("fresh", "reused"))
+    return {"scenarios": count, "split": "test", "seed": cfg.scenarios.seed, "time_limit": opt.milp.time_limit,
+            "fresh_seconds": spread(fresh), "reused_seconds": spread(reused_s),
+            "same_status": sum(r["fresh"]["status"] == r["reused"]["status"] for r in rows),
+            "same_optimum": sum(abs(r["fresh"]["optimum_weighted"] - r["reused"]["optimum_weighted"]) <= 1e-6
+                                for r in rows),
+            "optimal": {k: sum(r[k]["status"] == "optimal" for r in rows) for k in ("fresh", "reused")},
+            "per_scenario": rows}
 
 
 def spread(values: list[float]) -> dict:
@@ -233,6 +286,10 @@ def print_table(results: dict) -> None:
         log.info(f"{w} worker(s): training frames/s {med(wk[f'workers_{w}']['frames_per_s'])}, env steps/s "
                  f"{med(wk[f'workers_{w}']['env_steps_per_s'])}, start-up s {med(wk[f'workers_{w}']['startup_seconds'])}")
     log.info(f"workers_speedup {wk['speedup']:.2f}x (scaling efficiency {wk['scaling_efficiency']:.2f})")
+    mr = results["levers"]["milp_reuse"]
+    log.info(f"per-scenario optimum s ({mr['scenarios']} test scenarios): fresh cold {med(mr['fresh_seconds'])}, "
+             f"reused + warm start {med(mr['reused_seconds'])}: milp_reuse_speedup {results['milp_reuse_speedup']:.2f}x; "
+             f"optimal {mr['optimal']['fresh']}/{mr['optimal']['reused']}, same optimum {mr['same_optimum']}")
 
 
 def benchmark_task(cfg: Config) -> dict:
@@ -249,6 +306,8 @@ def benchmark_task(cfg: Config) -> dict:
     levers["workers"] = worker_figures(cfg, bcfg.train_episodes, bcfg.lever_repeats)
     log.info(f"benchmark: levers {json.dumps(levers)}")  # kept in the job log should a later stage fail
     opt = optimum_figures(envs["fast"].grid, envs["naive"].grid, cfg)
+    log.info(f"benchmark: per-scenario optima on {bcfg.optimum_scenarios} scenario(s), fresh against reused ...")
+    levers["milp_reuse"] = milp_reuse_figures(envs["fast"].grid, cfg, bcfg.optimum_scenarios)
     results = {
         "task": "benchmark", "feeder": envs["fast"].grid.spec.name, "experiment_name": cfg.experiment_name,
         "seed": cfg.seed, "n_breakers": len(envs["fast"].grid.breaker_names), "agents": len(envs["fast"].group_names),
@@ -258,6 +317,9 @@ def benchmark_task(cfg: Config) -> dict:
         "batched_update_speedup": ratio(levers["batched_update"]["per_agent_seconds_per_episode"]["median"],
                                         levers["batched_update"]["batched_seconds_per_episode"]["median"]),
         "workers_speedup": levers["workers"]["speedup"],
+        "milp_reuse_speedup": ratio(levers["milp_reuse"]["fresh_seconds"]["median"],
+                                    levers["milp_reuse"]["reused_seconds"]["median"]),
+        "optimum_seconds_median": levers["milp_reuse"]["reused_seconds"]["median"],
         "speedup": {  # how many times faster fast is
             "env_cold_steps_per_s": ratio(fast["env_cold"]["steps_per_s"], naive["env_cold"]["steps_per_s"]),
             "env_warm_steps_per_s": ratio(fast["env_warm"]["steps_per_s"], naive["env_warm"]["steps_per_s"]),

@@ -8,7 +8,8 @@ logged model), ``greedy`` (centralized look-ahead), ``greedy_local`` (decentrali
 per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
 distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
 power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
-weighted load, the optimum (cached, with its status and bound), the gap to it (and to the bound),
+weighted load, the optimum (cached, with its status and bound; one MILP per run, reused across the
+scenarios and warm-started from the greedy: :class:`marl_restore.optimum.ScenarioOptima`), the gap to it (and to the bound),
 steps, seconds, violations (executed violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
 scenarios.csv and gap_distribution.png sit beside it.
 """
@@ -29,7 +30,7 @@ from ..env import RestorationEnv, sampler
 from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
-from ..optimum import optimum_from_config
+from ..optimum import ScenarioOptima, optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
@@ -101,11 +102,13 @@ def evaluate_task(cfg: Config) -> dict:
     grid = RestorationGrid.from_config(cfg)
     name, run, trained_run = make_policy(cfg, grid)
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
+    # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
+    optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
     rows = []
     for index in scenario_list(cfg, grid):
         scenario = Scenario() if index is None else draw_scenario(grid, draws, index)
         grid.set_scenario(scenario)
-        optimum = optimum_from_config(grid, cfg)
+        optimum = optima()
         grid.set_scenario(scenario)
         result = run()
         best, bound = optimum["optimum_weighted"], optimum["upper_bound_weighted"]

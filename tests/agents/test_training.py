@@ -241,7 +241,7 @@ def test_failed_run_ends_failed_and_says_so(tmp_path):
 
 def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
     proc = run_cli(tmp_path, "task=benchmark", "benchmark.env_steps=20", "benchmark.train_episodes=2",
-                   "benchmark.repeats=1", "benchmark.lever_repeats=1")
+                   "benchmark.repeats=1", "benchmark.lever_repeats=1", "benchmark.optimum_scenarios=2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["task"] == "benchmark" and results["status"] == "complete" and results["feeder"] == "ieee13"
@@ -263,6 +263,9 @@ def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
     assert upd["agents"] == 2 and upd["per_agent_seconds_per_episode"]["median"] > 0
     assert results["batched_update_speedup"] > 0 and results["workers_speedup"] > 0
     assert workers["workers_1"]["frames"] > 0 and workers["workers_2"]["env_steps_per_s"]["median"] > 0
+    reuse = results["levers"]["milp_reuse"]
+    assert reuse["scenarios"] == 2 and reuse["optimal"] == {"fresh": 2, "reused": 2}
+    assert results["milp_reuse_speedup"] > 0 and results["optimum_seconds_median"] > 0
 
 
 def test_refusals_teach_what_the_mask_ruled_out():

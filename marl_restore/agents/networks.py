@@ -9,8 +9,9 @@ others and for demands, weights and capacities it never saw. Per breaker: status
 section demand, section weight, their product, the open demand and weighted demand of its subtree
 (it and every own breaker hanging behind it), whether the breaker it hangs on is closed (1 at the
 microgrid's edge), and a one-hot of its index (so breakers may still differ); per agent, shared by
-its breakers: its DERs' mean available fraction, mean and largest output fraction, and the spare
-share of its rating (available times unused). Outputs in the env's order [close b0, open b0, ...],
+its breakers: its DERs' mean available fraction, mean and largest output fraction, the spare
+share of its rating (available times unused), and their mean and largest phase loading (phase
+current over the per-phase limit). Outputs in the env's order [close b0, open b0, ...],
 then the no-op's value (from the per-agent features) when the env has one.
 """
 
@@ -22,6 +23,7 @@ from torchrl.modules import MLP
 from ..errors import ConfigError
 
 NETWORKS = ("mlp", "breakers")
+CONTEXT = 6  # per-agent features (BreakerQNet.context)
 
 
 class BreakerQNet(torch.nn.Module):
@@ -44,18 +46,19 @@ class BreakerQNet(torch.nn.Module):
         self.register_buffer("parent", parent)
         self.register_buffer("edge", (parent.sum(-1) == 0).float())
         self.register_buffer("index", torch.eye(n))
-        self.score = MLP(in_features=8 + 4 + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
-        self.stop = MLP(in_features=4, out_features=1, num_cells=list(hidden), activation_class=torch.nn.ReLU) \
+        self.score = MLP(in_features=8 + CONTEXT + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
+        self.stop = MLP(in_features=CONTEXT, out_features=1, num_cells=list(hidden), activation_class=torch.nn.ReLU) \
             if noop else None
 
     def context(self, obs: torch.Tensor) -> torch.Tensor:
-        """[..., 4]: mean available, mean output, largest output, spare share of the agent's DERs."""
+        """[..., CONTEXT]: the agent's DERs' mean available, mean and largest output, spare share, mean and
+        largest phase loading."""
         n, d = self.n, self.n_ders
         if d == 0:
-            return obs.new_zeros(*obs.shape[:-1], 4)
-        available, output = obs[..., 4 * n:4 * n + d], obs[..., 4 * n + d:4 * n + 2 * d]
+            return obs.new_zeros(*obs.shape[:-1], CONTEXT)
+        available, output, phase = (obs[..., 4 * n + k * d:4 * n + (k + 1) * d] for k in range(3))
         return torch.stack([available.mean(-1), output.mean(-1), output.amax(-1),
-                            (available * (1 - output)).mean(-1)], -1)
+                            (available * (1 - output)).mean(-1), phase.mean(-1), phase.amax(-1)], -1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         n = self.n
@@ -66,7 +69,7 @@ class BreakerQNet(torch.nn.Module):
             open_demand @ self.subtree.T, (open_demand * weight) @ self.subtree.T,
             status @ self.parent.T + self.edge.expand_as(status)], -1)
         context = self.context(obs)
-        shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, 4)
+        shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, CONTEXT)
         index = self.index.expand(*obs.shape[:-1], n, n)
         q = self.score(torch.cat([per_breaker, shared, index], -1)).flatten(-2)
         return torch.cat([q, self.stop(context)], -1) if self.stop is not None else q
@@ -77,6 +80,6 @@ def make_qnet(network: str, n_obs: int, n_actions: int, hidden: list[int], layou
     if network == "mlp":
         return MLP(in_features=n_obs, out_features=n_actions, num_cells=list(hidden), activation_class=torch.nn.ReLU)
     net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout["noop"])
-    if 4 * net.n + 2 * net.n_ders != n_obs or 2 * net.n + layout["noop"] != n_actions:
+    if 4 * net.n + 3 * net.n_ders != n_obs or 2 * net.n + layout["noop"] != n_actions:
         raise ConfigError(f"agent.network: breakers needs env.observation=local ({n_obs} inputs, {n_actions} actions)")
     return net

@@ -4,7 +4,8 @@
 ``local``: that, then per breaker whether it is out of service (1 = may not close), the rated demand
 of the section behind it (kW, over the group's DER kW rating) and that section's mean priority weight
 (over the case's largest spec weight); then per own DER its available kW as a fraction of its rating
-and its present output as a fraction of what is available. DERs in one island share demand in
+its present output as a fraction of what is available, and its largest phase current over its
+rated phase current (the per-phase limit it must keep). DERs in one island share demand in
 proportion to available kW (droop), so that output fraction is the island's loading: a local
 measurement of the shared budget that needs no communication.
 
@@ -33,7 +34,7 @@ class Observer:
 
     def size(self, group: str) -> int:
         n = len(self.actions.group_breakers[group])
-        return n if self.kind == "paper" else 4 * n + 2 * len(self.group_ders[group])
+        return n if self.kind == "paper" else 4 * n + 3 * len(self.group_ders[group])
 
     def parents(self, group: str) -> list[int]:
         """Per own breaker, the local index of the own breaker whose far section it hangs on, or -1."""
@@ -60,5 +61,6 @@ class Observer:
         b, d = self.actions.group_breakers[group], self.group_ders[group]
         output = np.asarray(result.der_kw)[d] / np.maximum(self.grid.der_kw_cap[d], 1e-9)
         extra = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
-                                self._available[d], np.nan_to_num(output)])
+                                self._available[d], np.nan_to_num(output),
+                                np.nan_to_num(np.asarray(result.der_phase_loading)[d])])
         return torch.cat([status, torch.as_tensor(extra, dtype=torch.float32)])

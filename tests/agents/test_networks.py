@@ -14,7 +14,8 @@ PARENTS = [-1, 0, 1, 2, 2]  # IEEE123's mg2: a chain 0 <- 1 <- 2 with two leaves
 
 def observation(n=5, d=1, **changes):
     parts = {"status": torch.zeros(n), "out": torch.zeros(n), "demand": torch.full((n,), 0.2),
-             "weight": torch.full((n,), 0.1), "available": torch.ones(d), "output": torch.full((d,), 0.5)}
+             "weight": torch.full((n,), 0.1), "available": torch.ones(d), "output": torch.full((d,), 0.5),
+             "phase": torch.full((d,), 0.4)}
     for key, (i, v) in changes.items():
         parts[key][i] = v
     return torch.cat(list(parts.values()))

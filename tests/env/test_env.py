@@ -281,3 +281,22 @@ def test_gain_reward_sums_to_the_final_share():
     start = env.grid.evaluate(env.grid.post_outage_state).restored_weighted
     rewards = td["next", "reward"][~td["next", "violation"].reshape(-1)]
     assert rewards.sum().item() == pytest.approx((final - start) / env.grid.total_weighted, abs=1e-5)
+
+
+def test_local_observation_holds_what_each_agent_measures_in_its_own_microgrid():
+    env = RestorationEnv("ieee13", observation="local")
+    td = env.reset()
+    before = td["mg2", "observation"][-1].item()
+    action = env.full_action_spec.zero()
+    action["mg2", "action"] = torch.tensor(4)  # close cb671 (mg2's grid-forming DERs pick up its load)
+    td = env.step(td.update(action))["next"]
+    result = env.grid.evaluate(tuple(td["breaker_state"].tolist()))
+    for group in env.group_names:
+        n, ders = len(env.group_breakers[group]), env.observer.group_ders[group]
+        obs = td[group, "observation"]
+        assert obs.shape == (4 * n + 3 * len(ders),)
+        assert obs[:n].tolist() == td["breaker_state"][env.group_breakers[group]].float().tolist()
+        output = np.asarray(result.der_kw)[ders] / env.grid.der_kw_cap[ders]
+        assert obs[4 * n + len(ders):4 * n + 2 * len(ders)].numpy() == pytest.approx(output, abs=1e-5)
+        assert obs[4 * n + 2 * len(ders):].numpy() == pytest.approx(np.asarray(result.der_phase_loading)[ders], abs=1e-5)
+    assert td["mg2", "observation"][-1] > before  # its phase current rose with the load it picked up

@@ -48,6 +48,7 @@ class EnvConfig:
     horizon: int = number(ge=1)
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
+    opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
     single_agent: bool = MISSING
     noop: bool = MISSING
     penalty: float = number(le=0)

@@ -4,6 +4,8 @@ horizon: 10              # steps per episode (then truncated)
 masked: true             # true: action_mask marks the actions that keep the grid feasible; false: all True
 mask_check: power_flow   # power_flow: each candidate flip solved (exact mask) | budget: the exact power-budget
                          #   screen only; OpenDSS limits enforced by the joint check in repair (Algorithm 1)
+opening: true            # false: an agent may not open a closed breaker (masked out, also when unmasked, and
+                         #   never asked in execution): restoration closes only, as the optimum's switching plan does
 single_agent: false      # true: one group "central" controls every breaker (single-agent baselines)
 noop: false              # append a "do nothing" action to every agent's action space
 penalty: -1.0            # M: reward of a joint action that breaks a constraint (the action is rolled back)

@@ -111,7 +111,7 @@ class RestorationEnv(EnvBase):
         self.config = config
         self.horizon, self.masked, self.single_agent = config.horizon, config.masked, config.single_agent
         self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
-        self.mask_check = config.mask_check
+        self.mask_check, self.opening = config.mask_check, config.opening
         self.sampler, self.episode_index = scenario, 0
         self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (train.collection)
         self.selector = None  # joint action selection run where the env lives (collector workers): see _step
@@ -177,10 +177,14 @@ class RestorationEnv(EnvBase):
         return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Per-group bool masks for ``state`` (default: the current state); all True when unmasked."""
-        if not self.masked:
-            return self.actions.masks(None)
-        return self.actions.masks(self._feeder_mask(self.grid.scenario.key, self._current(state)))
+        """Per-group bool masks for ``state`` (default: the current state); all True when unmasked
+        (but for opening a closed breaker when ``opening`` is off: that action does not exist then)."""
+        current = self._current(state)
+        masks = self.actions.masks(self._feeder_mask(self.grid.scenario.key, current) if self.masked else None)
+        if not self.opening:
+            for k, m in masks.items():
+                m[1:2 * len(self.group_breakers[k]):2] &= ~torch.tensor([bool(current[b]) for b in self.group_breakers[k]])
+        return masks
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.

@@ -1,7 +1,8 @@
 """Execution of a restoration, as an operator would run it, with a power-flow check before every action.
 
 Decentralized (:func:`execute`): from the post-outage state of the grid's active scenario, each agent
-picks an action from its own observation, never asking to close a breaker it sees out of service.
+picks an action from its own observation, never asking to close a breaker it sees out of service
+(nor, with ``env.opening`` off, to open a closed one).
 The joint action is solved in OpenDSS before it is carried out (fresh, or cached for learning
 curves); an infeasible one is rejected and not executed, so no violating state is ever reached
 (``violations`` counts executed violating states: 0 by construction). Each agent whose action was
@@ -53,10 +54,13 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
     current = check(state)
     coins = torch.Generator().manual_seed(seed)
 
-    def out_of_service(g: str) -> set[int]:  # each agent sees its own breakers' service flags
-        return {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
+    def never(g: str, state) -> set[int]:  # each agent sees its own breakers' service flags and status
+        out = {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
+        if not env.opening:  # opening a closed breaker is not an action then
+            out |= {2 * i + 1 for i, b in enumerate(env.group_breakers[g]) if state[b]}
+        return out
 
-    banned = {g: out_of_service(g) for g in env.group_names}
+    banned = {g: never(g, state) for g in env.group_names}
     sequence, rejected, decide = [], 0, 0.0
     start = time.perf_counter()
     for step in range(1, env.horizon + 1):
@@ -70,7 +74,7 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
         result = check(nxt)  # the power-flow check before the joint action is carried out
         if result.feasible:
             state, current = nxt, result
-            banned = {g: out_of_service(g) for g in env.group_names}
+            banned = {g: never(g, state) for g in env.group_names}
         else:
             rejected += 1
             for g, a in actions.items():

@@ -300,3 +300,30 @@ def test_local_observation_holds_what_each_agent_measures_in_its_own_microgrid()
         assert obs[4 * n + len(ders):4 * n + 2 * len(ders)].numpy() == pytest.approx(output, abs=1e-5)
         assert obs[4 * n + 2 * len(ders):].numpy() == pytest.approx(np.asarray(result.der_phase_loading)[ders], abs=1e-5)
     assert td["mg2", "observation"][-1] > before  # its phase current rose with the load it picked up
+
+
+@pytest.mark.parametrize("masked", [True, False])
+def test_without_opening_a_closed_breaker_cannot_be_opened(masked):
+    env = RestorationEnv("ieee13", masked=masked, opening=False)
+    td = env.reset()
+    assert td["mg2", "action_mask"][1::2].all()  # opening an open breaker changes nothing: still allowed
+    action = env.full_action_spec.zero()
+    action["mg2", "action"] = torch.tensor(4)  # close cb671
+    td = env.step(td.update(action))["next"]
+    mask = td["mg2", "action_mask"]
+    assert not mask[5] and mask[1] and mask[3]  # open cb671 is gone, the other opens stay
+    assert RestorationEnv("ieee13", masked=masked).action_masks(td["breaker_state"])["mg2"][5]  # the default keeps it
+
+
+def test_execution_never_opens_when_opening_is_off():
+    from marl_restore.policies import execute
+
+    def toggle(group, obs, banned):  # mg1 closes cb646, then wants it open again; mg2 re-opens an open breaker
+        if group == "mg2":
+            return 1
+        return 1 if obs[0] == 1 and 1 not in banned else 0
+
+    default = execute(RestorationEnv("ieee13"), toggle)
+    assert any(s["actions"]["mg1"] == "open cb646" and s["executed"] for s in default["sequence"][1:])
+    kept = execute(RestorationEnv("ieee13", opening=False), toggle)
+    assert "cb646" in kept["closed_breakers"] and kept["steps"] == 1

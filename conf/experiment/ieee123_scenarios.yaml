@@ -13,13 +13,12 @@ env:
   masked: true
   single_agent: false
   observation: local
-  mask_check: budget
+  mask_check: budget     # the exact budget screen; the repair's joint OpenDSS check enforces the other limits
+  opening: false         # agents only close: a learned policy can otherwise end on a close/open oscillation
 agent:
-  batched: true
+  network: breakers      # one MLP shared by an agent's breakers (agents/networks.py); not batched
 train:
-  episodes: 3000
-  eps_decay: 0.002
+  episodes: 1000
+  eps_decay: 0.006
   eval_every: 25
-# Speed settings that trained 3000 episodes in 10.3 min on 2 cores (three seeds at once): masks from the
-# exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
-# every agent updated in one batched call.
+  refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused

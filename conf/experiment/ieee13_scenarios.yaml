@@ -13,7 +13,12 @@ env:
   masked: true
   single_agent: false
   observation: local
+  mask_check: budget     # the exact budget screen; the repair's joint OpenDSS check enforces the other limits
+  opening: false         # agents only close: a learned policy can otherwise end on a close/open oscillation
+agent:
+  network: breakers      # one MLP shared by an agent's breakers (agents/networks.py): it generalizes to unseen outages
 train:
   episodes: 1500
   eps_decay: 0.005
   eval_every: 25
+  refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused

@@ -13,12 +13,16 @@ env:
   masked: true
   single_agent: false
   observation: local
-  mask_check: budget     # the exact budget screen; the repair's joint OpenDSS check enforces the other limits
-  opening: false         # agents only close: a learned policy can otherwise end on a close/open oscillation
+  mask_check: budget
 agent:
-  network: breakers      # one MLP shared by an agent's breakers (agents/networks.py); not batched
+  batched: true
 train:
-  episodes: 1000
-  eps_decay: 0.006
+  episodes: 3000
+  eps_decay: 0.002
   eval_every: 25
-  refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused
+# Speed settings that trained 3000 episodes in 10.3 min on 2 cores (three seeds at once): masks from the
+# exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
+# every agent updated in one batched call.
+# The IEEE13 file's breaker networks, refusals and no-opening did worse here (100 test scenarios, seed 0
+# unless said: breakers + refusals + no opening, 1000 episodes, seeds 0-2: 33, 38, 26 % mean gap; the MLP with
+# refusals and no opening, 500 episodes, seeds 0-2: 41, 42, 37 %; without refusals 33 %), so the MLP stays.

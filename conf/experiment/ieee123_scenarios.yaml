@@ -23,6 +23,7 @@ train:
 # Speed settings that trained 3000 episodes in 10.3 min on 2 cores (three seeds at once): masks from the
 # exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
 # every agent updated in one batched call.
-# The IEEE13 file's breaker networks, refusals and no-opening did worse here (100 test scenarios, seed 0
-# unless said: breakers + refusals + no opening, 1000 episodes, seeds 0-2: 33, 38, 26 % mean gap; the MLP with
-# refusals and no opening, 500 episodes, seeds 0-2: 41, 42, 37 %; without refusals 33 %), so the MLP stays.
+# The IEEE13 file's breaker networks, refusals and no-opening did worse here (mean gap on 100 test
+# scenarios): breakers + refusals + no opening, 1000 episodes, seeds 0-2: 33, 38, 26 %; the MLP at 500
+# episodes (eps_decay 0.01): refusals + no opening, seeds 0-2: 41, 42, 37 %; no opening alone 33 %;
+# neither 37 % (seed 0). So the MLP with these settings stays.

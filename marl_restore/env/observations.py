@@ -62,5 +62,5 @@ class Observer:
         output = np.asarray(result.der_kw)[d] / np.maximum(self.grid.der_kw_cap[d], 1e-9)
         extra = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
                                 self._available[d], np.nan_to_num(output),
-                                np.nan_to_num(np.asarray(result.der_phase_loading)[d])])
+                                np.clip(np.nan_to_num(np.asarray(result.der_phase_loading)[d]), 0.0, 10.0)])  # a 0-kVA DER: inf
         return torch.cat([status, torch.as_tensor(extra, dtype=torch.float32)])

@@ -179,12 +179,14 @@ class RestorationEnv(EnvBase):
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Per-group bool masks for ``state`` (default: the current state); all True when unmasked
         (but for opening a closed breaker when ``opening`` is off: that action does not exist then)."""
+        if self.opening and not self.masked:
+            return self.actions.masks(None)
         current = self._current(state)
-        masks = self.actions.masks(self._feeder_mask(self.grid.scenario.key, current) if self.masked else None)
+        feeder = self._feeder_mask(self.grid.scenario.key, current) if self.masked else np.ones(2 * len(current), bool)
         if not self.opening:
-            for k, m in masks.items():
-                m[1:2 * len(self.group_breakers[k]):2] &= ~torch.tensor([bool(current[b]) for b in self.group_breakers[k]])
-        return masks
+            feeder = feeder.copy()  # the cached mask stays as solved
+            feeder[1::2] &= ~np.asarray(current, dtype=bool)
+        return self.actions.masks(feeder)
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.

@@ -31,7 +31,7 @@ from ..env import make_env
 from ..grid import RestorationGrid
 from ..config import BenchmarkConfig, Config
 from ..optimum import ScenarioOptima, solve_optimum
-from ..config import ScenarioConfig, merged
+from ..config import ScenarioConfig, group_defaults
 from ..env import sampler
 from ..grid.scenario import draw_scenario
 from ..policies import greedy_plan
@@ -117,10 +117,7 @@ def random_scenarios(cfg: Config) -> Config:
     """``cfg`` with the random scenario distribution: its own when random, else conf/scenario/random.yaml."""
     if cfg.scenario.kind == "random":
         return cfg
-    from importlib import resources
-
-    text = resources.files("marl_restore.conf").joinpath("scenario", "random.yaml").read_text()
-    return dataclasses.replace(cfg, scenario=merged(ScenarioConfig, "scenario.", text))
+    return dataclasses.replace(cfg, scenario=group_defaults(ScenarioConfig, "scenario/random.yaml"))
 
 
 def milp_reuse_figures(grid: RestorationGrid, cfg: Config, count: int) -> dict:

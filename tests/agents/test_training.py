@@ -2,7 +2,6 @@
 
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -78,19 +77,10 @@ def test_unmasked_selection_does_not_repair(env):
     assert all(int(out[g, "action"]) == unmasked.n_actions[g] - 1 for g in unmasked.group_names)
 
 
-def run_cli(tmp_path: Path, *args: str, background: bool = False):
-    cmd = [sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path}/run",
-           f"tracking.uri=sqlite:///{tmp_path}/mlflow.db", "train.progress=false", *args]
-    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
-    if background:
-        return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-
-
 @pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
+def short_run(tmp_path_factory, marl_cli):
     tmp_path = tmp_path_factory.mktemp("train")
-    proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=30", "seed=3")
+    proc = marl_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=30", "seed=3")
     assert proc.returncode == 0, proc.stderr[-3000:]
     (tmp_path / "stdout").write_text(proc.stdout)
     (tmp_path / "stderr").write_text(proc.stderr)
@@ -209,8 +199,8 @@ def test_policy_reloads_to_the_same_greedy_actions(short_run):
     assert differs  # the check can fail: an untrained network acts differently
 
 
-def test_bad_training_config_is_one_line(tmp_path):
-    proc = run_cli(tmp_path, "train.episodes=0")
+def test_bad_training_config_is_one_line(tmp_path, marl_cli):
+    proc = marl_cli(tmp_path, "train.episodes=0")
     assert proc.returncode == 2 and "train.episodes" in proc.stderr and "Traceback" not in proc.stderr
 
 
@@ -227,10 +217,10 @@ def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
     assert sorted(r.info.run_name for r in runs) == ["job0", "job1", "job2"]
 
 
-def test_failed_run_ends_failed_and_says_so(tmp_path):
+def test_failed_run_ends_failed_and_says_so(tmp_path, marl_cli):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "checkpoints").write_text("not a folder")  # the first checkpoint cannot be written
-    proc = run_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=50", "train.checkpoint_every=5")
+    proc = marl_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=50", "train.checkpoint_every=5")
     assert proc.returncode != 0
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["status"] == "failed" and results["episodes"] == 5 and "error" in results
@@ -239,8 +229,8 @@ def test_failed_run_ends_failed_and_says_so(tmp_path):
     assert run.info.status == "FAILED" and run.data.tags["status"] == "failed"
 
 
-def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path):
-    proc = run_cli(tmp_path, "task=benchmark", "benchmark.env_steps=20", "benchmark.train_episodes=2",
+def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path, marl_cli):
+    proc = marl_cli(tmp_path, "task=benchmark", "benchmark.env_steps=20", "benchmark.train_episodes=2",
                    "benchmark.repeats=1", "benchmark.lever_repeats=1", "benchmark.optimum_scenarios=2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((tmp_path / "run" / "results.json").read_text())

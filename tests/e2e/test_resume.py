@@ -8,8 +8,6 @@ import pickle
 import random
 import shutil
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -164,15 +162,6 @@ def test_a_resume_with_another_config_or_without_checkpoints_is_one_line(stopped
         ckpt.resume_config(compose(["train.resume=runs:/nope", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]))
 
 
-def cli(tmp_path: Path, run: str, *args: str, background: bool = False, store: str = "mlflow.db"):
-    cmd = [sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path}/{run}",
-           f"tracking.uri=sqlite:///{tmp_path}/{store}", "train.progress=false", *args]
-    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
-    if background:
-        return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-
-
 def wait_for_episode(tmp_path: Path, proc, episode: int) -> str:
     """The run id once the store holds ``train/return`` at ``episode`` (the run logs every episode)."""
     deadline = time.time() + 240
@@ -190,11 +179,11 @@ def wait_for_episode(tmp_path: Path, proc, episode: int) -> str:
     raise AssertionError(proc.stderr.read() if proc.poll() is not None else "the run did not get there in time")
 
 
-def test_sigterm_before_the_first_checkpoint_keeps_one_and_the_run_resumes_to_the_end(tmp_path):
+def test_sigterm_before_the_first_checkpoint_keeps_one_and_the_run_resumes_to_the_end(tmp_path, marl_cli):
     """A real training process, SIGTERMed mid-run before its first checkpoint interval: MLflow KILLED (never
     FINISHED), a checkpoint of the last episode done that loads; train.resume=runs:/RUN_ID finishes it."""
-    proc = cli(tmp_path, "run", *SHORT, "train.episodes=20", "train.checkpoint_every=1000", "train.log_every=1",
-               background=True)
+    proc = marl_cli(tmp_path, *SHORT, "train.episodes=20", "train.checkpoint_every=1000", "train.log_every=1",
+                    background=True)
     run_id = wait_for_episode(tmp_path, proc, 3)
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=120)
@@ -206,7 +195,7 @@ def test_sigterm_before_the_first_checkpoint_keeps_one_and_the_run_resumes_to_th
     path, manifest = ckpt.find(tmp_path / "run")
     assert manifest["episode"] == results["episodes"] and ckpt.load_state(path)["book"]["history"]
 
-    proc = cli(tmp_path, "resumed", f"train.resume=runs:/{run_id}")
+    proc = marl_cli(tmp_path, f"train.resume=runs:/{run_id}", run="resumed")
     assert proc.returncode == 0, proc.stderr[-3000:]
     resumed = json.loads((tmp_path / "resumed" / "results.json").read_text())
     assert resumed["status"] == "complete" and resumed["episodes"] == 20 and resumed["mlflow_run_id"] == run_id
@@ -222,31 +211,31 @@ def test_resuming_a_complete_run_is_refused(stopped):
         train_in(tmp / "again", f"sqlite:///{tmp}/full.db", f"train.resume=runs:/{full_id}")
 
 
-def test_a_corrupt_checkpoint_on_the_command_line_is_one_line_exit_2(stopped, tmp_path):
+def test_a_corrupt_checkpoint_on_the_command_line_is_one_line_exit_2(stopped, tmp_path, marl_cli):
     tmp, _ = stopped
     folder = tmp_path / "run"
     shutil.copytree(tmp / "stopped_copy", folder)
     for path in ckpt.checkpoints(folder / "checkpoints"):
         (path / "state.pt").write_bytes(b"garbage")
-    proc = cli(tmp_path, "resumed", f"train.resume={folder}")
+    proc = marl_cli(tmp_path, f"train.resume={folder}", run="resumed")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
     assert line.startswith("error: train.resume: no usable checkpoint in") and "does not match its checksum" in line
 
 
 @pytest.mark.slow
-def test_sigkill_at_a_random_episode_then_resume_matches_the_uninterrupted_run_bit_for_bit(tmp_path):
+def test_sigkill_at_a_random_episode_then_resume_matches_the_uninterrupted_run_bit_for_bit(tmp_path, marl_cli):
     args = [*SHORT, "train.episodes=30", "train.checkpoint_every=1", "train.log_every=1"]
-    proc = cli(tmp_path, "full", *args)
+    proc = marl_cli(tmp_path, *args, run="full")
     assert proc.returncode == 0, proc.stderr[-3000:]
     full = json.loads((tmp_path / "full" / "results.json").read_text())
     (tmp_path / "mlflow.db").unlink()
-    proc = cli(tmp_path, "killed", *args, background=True)
+    proc = marl_cli(tmp_path, *args, run="killed", background=True)
     run_id = wait_for_episode(tmp_path, proc, random.Random().randint(3, 25))
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
     assert MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(run_id).info.status == "RUNNING"
-    proc = cli(tmp_path, "resumed", f"train.resume={tmp_path}/killed")  # the pid is gone: resumable
+    proc = marl_cli(tmp_path, f"train.resume={tmp_path}/killed", run="resumed")  # the pid is gone: resumable
     assert proc.returncode == 0, proc.stderr[-3000:]
     resumed = json.loads((tmp_path / "resumed" / "results.json").read_text())
     skip = TIMING | {"mlflow_run_id", "tracking_uri"}
@@ -258,10 +247,10 @@ def test_sigkill_at_a_random_episode_then_resume_matches_the_uninterrupted_run_b
 
 
 @pytest.mark.slow
-def test_sigkill_while_checkpointing_always_leaves_a_usable_checkpoint(tmp_path):
+def test_sigkill_while_checkpointing_always_leaves_a_usable_checkpoint(tmp_path, marl_cli):
     for attempt in range(4):
         folder = f"run{attempt}"
-        proc = cli(tmp_path, folder, *SHORT, "train.episodes=100000", "train.checkpoint_every=1", background=True)
+        proc = marl_cli(tmp_path, *SHORT, "train.episodes=100000", "train.checkpoint_every=1", run=folder, background=True)
         deadline = time.time() + 240
         while not list((tmp_path / folder).glob("checkpoints/episode_*")) and time.time() < deadline:
             time.sleep(0.1)

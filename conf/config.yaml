@@ -29,6 +29,12 @@ train:
   exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
   refusals: false      # true: each step also stores one masked-out action per agent, rolled back with the
                        #   penalty, so the unmasked decentralized execution knows what the mask ruled out
+  demonstrations: 0    # DQN from demonstrations: this many teacher episodes (scenario=random: the teacher split,
+                       #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
+                       #   update adds a TD loss and a large-margin loss on a sample of them (0: none)
+  teacher: greedy      # greedy: the centralized look-ahead greedy | milp: the per-scenario optimum (slower)
+  demo_margin: 0.05    # the teacher's action must score this much above every other (rewards are fractions of the total)
+  demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (most restored, no violation), not the last

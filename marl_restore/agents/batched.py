@@ -123,6 +123,8 @@ class BatchedDQN:
                 len(self.names), -1, 1),
             "reward": torch.stack([s.get(("next", "reward")) for s in samples]),
             "terminated": torch.stack([s.get(("next", "terminated")) for s in samples]),
+            **({"alternatives": self.pad_mask(get([(n, "demo_alternatives") for n in self.names]))}
+               if (self.names[0], "demo_alternatives") in samples[0].keys(True) else {}),
         }
 
     def losses(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -141,9 +143,18 @@ class BatchedDQN:
             target = (batch["reward"] + self.cfg.gamma * (~batch["terminated"]).int() * next_value).squeeze(-1)
         return LOSSES[self.cfg.loss_function](pred, target, reduction="none").mean(-1)
 
-    def step(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """One gradient step of every agent; its losses [agents]."""
+    def margin_losses(self, demos: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Per-agent large-margin losses [agents] on demonstrations (``DQNAgent.margin_loss``, stacked)."""
+        q = self.forward(self.params, demos["obs"])
+        margin = torch.full_like(q, self.agents[0].demo_margin).scatter_(-1, demos["action"], 0.0)
+        best = torch.where(demos["alternatives"], q + margin, -torch.inf).amax(-1)
+        return (best - q.gather(-1, demos["action"]).squeeze(-1)).mean(-1)
+
+    def step(self, batch: dict[str, torch.Tensor], demos: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """One gradient step of every agent (with ``demos``: also their TD and margin losses); its losses [agents]."""
         losses = self.losses(batch)
+        if demos is not None:
+            losses = losses + self.losses(demos) + self.agents[0].demo_weight * self.margin_losses(demos)
         self.optimizer.zero_grad()
         losses.sum().backward()  # agent i's parameters only see agent i's loss
         self._clip()
@@ -152,8 +163,14 @@ class BatchedDQN:
         return losses.detach()
 
     def update(self) -> dict[str, float]:
-        """Sample every agent's buffer (in agent order, as the per-agent loop does) and take one step."""
-        losses = self.step(self.stack_samples([a.buffer.sample() for a in self.agents]))
+        """Sample every agent's buffer and demonstrations (in agent order, as the per-agent loop does)
+        and take one step."""
+        samples, demos = [], []
+        for a in self.agents:
+            samples.append(a.buffer.sample())
+            if a.demos is not None:
+                demos.append(a.demos.sample())
+        losses = self.step(self.stack_samples(samples), self.stack_samples(demos) if demos else None)
         return dict(zip(self.names, losses.tolist()))
 
     def _clip(self) -> None:

@@ -42,6 +42,23 @@ class DQNAgent:
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
         self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
+        self.demos, self.demo_margin, self.demo_weight = None, 0.0, 0.0
+
+    def demonstrate(self, episodes: TensorDictBase, margin: float, weight: float) -> None:
+        """Keep the agent's part of teacher episodes (``(name, "demo_alternatives")`` included) in a
+        demonstration buffer of its own, never overwritten; :meth:`update` then also learns from it."""
+        steps = episodes.select(*self.keys).reshape(-1)
+        self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(len(steps)), batch_size=self.cfg.batch_size)
+        self.demos.extend(steps)
+        self.demo_margin, self.demo_weight = margin, weight
+
+    def margin_loss(self, sample: TensorDictBase) -> torch.Tensor:
+        """DQfD's large-margin loss: max over the alternatives of Q(s, a) + margin [a != a_E], less Q(s, a_E)."""
+        q = self.qnet(sample[self.obs_key])
+        action = sample[self.action_key].unsqueeze(-1)
+        margin = torch.full_like(q, self.demo_margin).scatter_(-1, action, 0.0)
+        best = torch.where(sample[self.name, "demo_alternatives"], q + margin, -torch.inf).amax(-1)
+        return (best - q.gather(-1, action).squeeze(-1)).mean()
 
     def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None) -> None:
         """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``
@@ -72,6 +89,9 @@ class DQNAgent:
     def update(self) -> float:
         sample = self.buffer.sample()
         loss = self.loss(sample)["loss"]
+        if self.demos is not None:
+            demo = self.demos.sample()
+            loss = loss + self.loss(demo)["loss"] + self.demo_weight * self.margin_loss(demo)
         self.optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.grad_clip)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SPLITS = {"train": 0, "test": 1, "val": 2}  # val: the training run's own checks
+SPLITS = {"train": 0, "test": 1, "val": 2, "teacher": 3}  # val: the training run's own checks; teacher: its demonstrations
 
 
 @dataclass(frozen=True)

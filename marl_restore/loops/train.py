@@ -27,6 +27,7 @@ from ..results import run_dir
 from ..tracking import Tracker
 from .bookkeeping import RunBook
 from .collection import WorkerCollection, make_selector
+from .demonstrations import demonstrations
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +132,11 @@ def train_task(cfg: Config) -> dict:
     done = 0 if resume is None else int(manifest["episode"])
     if resume is not None:  # the new collector's first reset redraws the episode the checkpoint stands in
         env.episode_index = max(0, int(state["env"]["episode_index"]) - 1)
+    teacher = demonstrations(env, cfg)  # before the collector's first reset; deterministic, so a resume rebuilds them
     agents, selector, collector, batched = make_learner(env, cfg, episodes=max(cfg.train.episodes - done, 1))
+    if teacher is not None:
+        for agent in agents:
+            agent.demonstrate(teacher, cfg.train.demo_margin, cfg.train.demo_weight)
     book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched)
     if resume is not None:
         book.restore(path, manifest, state)

@@ -1,0 +1,102 @@
+"""Teacher demonstrations for DQN from demonstrations (Hester et al., AAAI 2018).
+
+A centralized teacher (the look-ahead greedy, or the per-scenario optimum) is played as decentralized
+joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
+switching order, all at once when that joint action is feasible, else only the owner of the teacher's
+next breaker (a state the teacher itself checked); an agent with nothing left to close stays. The
+episodes are stepped in the env, so their rewards, observations and masks are the env's own. Each
+agent keeps its part in a demonstration buffer of its own; its updates add a TD loss and a
+large-margin loss on a sample of it (:meth:`marl_restore.agents.dqn.DQNAgent.update`).
+
+Training only ever sees what the agents observe locally: the teacher's plan is centralized, but what
+is stored per agent is its own observation and its own action, so execution stays decentralized.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import torch
+from tensordict import TensorDictBase
+
+from ..config import Config
+from ..env import RestorationEnv, sampler
+from ..policies.greedy import greedy_plan
+
+log = logging.getLogger(__name__)
+
+
+def teacher_order(cfg: Config, grid) -> list[int]:
+    """The breakers the teacher closes on the grid's active scenario, in its switching order."""
+    if cfg.train.teacher == "greedy":
+        states = [tuple(s) for s in greedy_plan(grid)["sequence"]]
+    else:
+        from .evaluate import milp_plan
+
+        states = [tuple(s["state"]) for s in milp_plan(cfg, grid)["sequence"] if s["executed"]]
+    order, previous = [], grid.post_outage_state
+    for state in states:
+        order += [b for b, (a, c) in enumerate(zip(previous, state)) if c and not a]
+        previous = state
+    return order
+
+
+def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
+    """One joint action towards the teacher's state: every agent's next breaker when feasible together."""
+    state = env.breaker_state
+    joint = {}
+    for g, breakers in env.group_breakers.items():
+        mine = next((b for b in pending if b in breakers), None)
+        joint[g] = env.actions.stay(g, state) if mine is None else 2 * breakers.index(mine)
+    if pending and not env.grid.is_feasible(env.joint_next_state(joint)):
+        owner = next(g for g, breakers in env.group_breakers.items() if pending[0] in breakers)
+        joint = {g: a if g == owner else env.actions.stay(g, state) for g, a in joint.items()}
+    return joint
+
+
+def alternatives(env: RestorationEnv, group: str, action: int, mask: torch.Tensor) -> torch.Tensor:
+    """The actions the margin loss ranks below the teacher's: the valid ones that do not lead where it
+    does (when the teacher stays, every other redundant action is as good, so none of them counts)."""
+    out = mask.clone()
+    if not env.actions.changes(group, action, env.breaker_state):
+        for a in range(len(out)):
+            if a != action and not env.actions.changes(group, a, env.breaker_state):
+                out[a] = False
+    out[action] = True
+    return out
+
+
+def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
+    """One teacher episode of ``env.horizon`` steps, as a collector would return it, plus
+    ``(group, "demo_alternatives")``."""
+    td = env.reset()
+    pending = [b for b in teacher_order(cfg, env.grid) if not env.breaker_state[b]]
+    steps = []
+    for _ in range(env.horizon):
+        joint = teacher_actions(env, pending)
+        for g, a in joint.items():
+            td[g, "action"] = torch.tensor(a)
+            td[g, "demo_alternatives"] = alternatives(env, g, a, td[g, "action_mask"])
+        nxt = env.joint_next_state(joint)
+        if pending and not env.grid.is_feasible(nxt):
+            pending.pop(0)  # not even the teacher's own next state: skip that breaker (not met in practice)
+        td = env.step(td)
+        steps.append(td.clone())
+        pending = [b for b in pending if not env.breaker_state[b]]
+        td = env.step_mdp(td)
+    return torch.stack(steps)
+
+
+def demonstrations(env: RestorationEnv, cfg: Config) -> TensorDictBase | None:
+    """``train.demonstrations`` teacher episodes [episodes, horizon] on the teacher split's scenarios
+    (the case itself with ``scenario=fixed``), on ``env``'s grid; None when there are none."""
+    count = cfg.train.demonstrations
+    if not count:
+        return None
+    start = time.perf_counter()
+    teacher_env = RestorationEnv(env.grid, cfg.env, scenario=sampler(cfg, "teacher", cfg.seed), seed=cfg.seed)
+    episodes = torch.stack([demonstration(teacher_env, cfg) for _ in range(count)])
+    log.info("%d %s demonstrations in %.1f s, mean reward per episode %.3f", count, cfg.train.teacher,
+             time.perf_counter() - start, float(episodes["next", "reward"].sum(1).mean()))
+    return episodes

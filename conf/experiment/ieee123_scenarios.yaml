@@ -17,10 +17,15 @@ env:
 agent:
   batched: true
 train:
-  episodes: 3000
-  eps_decay: 0.002
+  episodes: 1500
+  eps_decay: 0.004
   eval_every: 25
-# Speed settings that trained 3000 episodes in 10.3 min on 2 cores (three seeds at once): masks from the
+  demonstrations: 1000   # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
+  demo_margin: 0.1
+# Seed 0 on 100 test scenarios: 12.9 % mean gap in 7.6 min of training (3000 episodes without
+# demonstrations: 15.9 / 17.2 / 17.3 % over seeds 0-2 in 15 min each); 300 demonstrations, margin 0.05,
+# 3000 episodes: 16.1 %.
+# Speed settings (3000 episodes trained in 10.3 min on 2 cores, three seeds at once): masks from the
 # exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
 # every agent updated in one batched call.
 # The IEEE13 file's breaker networks, refusals and no-opening did worse here (mean gap on 100 test

@@ -22,3 +22,7 @@ train:
   eps_decay: 0.005
   eval_every: 25
   refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused
+  demonstrations: 300    # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
+  demo_margin: 0.05
+# 100 test scenarios, seeds 0 / 1 / 2: without demonstrations 2.19 / 2.80 / 2.53 % mean gap (median 1.4-2.4 %);
+# with them (this file) see docs/scenarios.md; their worst cases are per-phase limits of pv1 the agents cannot see.

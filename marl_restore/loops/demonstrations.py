@@ -55,10 +55,11 @@ def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
     return joint
 
 
-def alternatives(env: RestorationEnv, group: str, action: int, mask: torch.Tensor) -> torch.Tensor:
-    """The actions the margin loss ranks below the teacher's: the valid ones that do not lead where it
-    does (when the teacher stays, every other redundant action is as good, so none of them counts)."""
-    out = mask.clone()
+def alternatives(env: RestorationEnv, group: str, action: int) -> torch.Tensor:
+    """The actions the margin loss ranks below the teacher's: every one that does not lead where it
+    does, masked-out ones included (execution has no mask: a close that does not fit must score below
+    staying); when the teacher stays, every other redundant action is as good, so none of them counts."""
+    out = torch.ones(env.n_actions[group], dtype=torch.bool)
     if not env.actions.changes(group, action, env.breaker_state):
         for a in range(len(out)):
             if a != action and not env.actions.changes(group, a, env.breaker_state):
@@ -77,7 +78,7 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
         joint = teacher_actions(env, pending)
         for g, a in joint.items():
             td[g, "action"] = torch.tensor(a)
-            td[g, "demo_alternatives"] = alternatives(env, g, a, td[g, "action_mask"])
+            td[g, "demo_alternatives"] = alternatives(env, g, a)
         nxt = env.joint_next_state(joint)
         if pending and not env.grid.is_feasible(nxt):
             pending.pop(0)  # not even the teacher's own next state: skip that breaker (not met in practice)

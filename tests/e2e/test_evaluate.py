@@ -29,7 +29,7 @@ def cli(tmp_path, *args):
 def trained(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("scenarios")
     proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=6",
-               "train.validation_scenarios=2", "train.solution_repeats=1")
+               "train.validation_scenarios=2", "train.solution_repeats=1", "train.demonstrations=5")
     assert proc.returncode == 0, proc.stderr[-3000:]
     return tmp_path / "run"
 

@@ -24,7 +24,7 @@ train:
   demo_margin: 0.1
 # Seed 0 on 100 test scenarios: 12.9 % mean gap in 7.6 min of training (3000 episodes without
 # demonstrations: 15.9 / 17.2 / 17.3 % over seeds 0-2 in 15 min each); 300 demonstrations, margin 0.05,
-# 3000 episodes: 16.1 %.
+# 3000 episodes: 16.1 %; 3000 demonstrations: 15.2 %; margin 0.3 with demo_weight 3: 14.0 % (seed 0).
 # Speed settings (3000 episodes trained in 10.3 min on 2 cores, three seeds at once): masks from the
 # exact budget screen (the repair's joint OpenDSS check enforces the other limits, as on IEEE8500) and
 # every agent updated in one batched call.

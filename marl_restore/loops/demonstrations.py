@@ -76,12 +76,12 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     steps = []
     for _ in range(env.horizon):
         joint = teacher_actions(env, pending)
+        if pending and not env.grid.is_feasible(env.joint_next_state(joint)):
+            pending.pop(0)  # not even the teacher's own next state (not met in practice): skip it, all stay
+            joint = {g: env.actions.stay(g, env.breaker_state) for g in joint}
         for g, a in joint.items():
             td[g, "action"] = torch.tensor(a)
             td[g, "demo_alternatives"] = alternatives(env, g, a)
-        nxt = env.joint_next_state(joint)
-        if pending and not env.grid.is_feasible(nxt):
-            pending.pop(0)  # not even the teacher's own next state: skip that breaker (not met in practice)
         td = env.step(td)
         steps.append(td.clone())
         pending = [b for b in pending if not env.breaker_state[b]]

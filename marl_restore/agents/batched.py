@@ -23,6 +23,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ..config import AgentConfig
+from .dqn import large_margin
 
 LOSSES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}
 
@@ -112,8 +113,9 @@ class BatchedDQN:
         return q.reshape(*x.shape[:-1], self.max_actions)
 
     # ------------------------------------------------------------------ loss and update
-    def stack_samples(self, samples: list[TensorDictBase]) -> dict[str, torch.Tensor]:
-        """Per-agent replay samples (same batch size) as padded stacked tensors."""
+    def stack_samples(self, samples: list[TensorDictBase], demos: bool = False) -> dict[str, torch.Tensor]:
+        """Per-agent replay samples (same batch size) as padded stacked tensors; ``demos``: demonstration
+        samples, with their margin loss's alternatives."""
         get = lambda key: [s.get(k) for s, k in zip(samples, key)]  # noqa: E731
         return {
             "obs": self.pad_obs(get([(n, "observation") for n in self.names])),
@@ -123,8 +125,7 @@ class BatchedDQN:
                 len(self.names), -1, 1),
             "reward": torch.stack([s.get(("next", "reward")) for s in samples]),
             "terminated": torch.stack([s.get(("next", "terminated")) for s in samples]),
-            **({"alternatives": self.pad_mask(get([(n, "demo_alternatives") for n in self.names]))}
-               if (self.names[0], "demo_alternatives") in samples[0].keys(True) else {}),
+            **({"alternatives": self.pad_mask(get([(n, "demo_alternatives") for n in self.names]))} if demos else {}),
         }
 
     def losses(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -146,9 +147,7 @@ class BatchedDQN:
     def margin_losses(self, demos: dict[str, torch.Tensor]) -> torch.Tensor:
         """Per-agent large-margin losses [agents] on demonstrations (``DQNAgent.margin_loss``, stacked)."""
         q = self.forward(self.params, demos["obs"])
-        margin = torch.full_like(q, self.agents[0].demo_margin).scatter_(-1, demos["action"], 0.0)
-        best = torch.where(demos["alternatives"], q + margin, -torch.inf).amax(-1)
-        return (best - q.gather(-1, demos["action"]).squeeze(-1)).mean(-1)
+        return large_margin(q, demos["action"], demos["alternatives"], self.agents[0].demo_margin).mean(-1)
 
     def step(self, batch: dict[str, torch.Tensor], demos: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """One gradient step of every agent (with ``demos``: also their TD and margin losses); its losses [agents]."""
@@ -170,7 +169,7 @@ class BatchedDQN:
             samples.append(a.buffer.sample())
             if a.demos is not None:
                 demos.append(a.demos.sample())
-        losses = self.step(self.stack_samples(samples), self.stack_samples(demos) if demos else None)
+        losses = self.step(self.stack_samples(samples), self.stack_samples(demos, demos=True) if demos else None)
         return dict(zip(self.names, losses.tolist()))
 
     def _clip(self) -> None:

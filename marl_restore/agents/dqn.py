@@ -18,6 +18,14 @@ from ..config import AgentConfig
 from .networks import make_qnet
 
 
+def large_margin(q: torch.Tensor, action: torch.Tensor, alternatives: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's large-margin loss per sample: max over the alternatives of Q(s, a) + margin [a != a_E], less
+    Q(s, a_E). ``q`` [..., actions], ``action`` [..., 1] (the teacher's), ``alternatives`` bool like ``q``."""
+    bonus = torch.full_like(q, margin).scatter_(-1, action, 0.0)
+    best = torch.where(alternatives, q + bonus, -torch.inf).amax(-1)
+    return best - q.gather(-1, action).squeeze(-1)
+
+
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
@@ -53,12 +61,9 @@ class DQNAgent:
         self.demo_margin, self.demo_weight = margin, weight
 
     def margin_loss(self, sample: TensorDictBase) -> torch.Tensor:
-        """DQfD's large-margin loss: max over the alternatives of Q(s, a) + margin [a != a_E], less Q(s, a_E)."""
         q = self.qnet(sample[self.obs_key])
-        action = sample[self.action_key].unsqueeze(-1)
-        margin = torch.full_like(q, self.demo_margin).scatter_(-1, action, 0.0)
-        best = torch.where(sample[self.name, "demo_alternatives"], q + margin, -torch.inf).amax(-1)
-        return (best - q.gather(-1, action).squeeze(-1)).mean()
+        return large_margin(q, sample[self.action_key].unsqueeze(-1), sample[self.name, "demo_alternatives"],
+                            self.demo_margin).mean()
 
     def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None) -> None:
         """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``

@@ -43,16 +43,25 @@ def teacher_order(cfg: Config, grid) -> list[int]:
 
 
 def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
-    """One joint action towards the teacher's state: every agent's next breaker when feasible together."""
+    """One joint action towards the teacher's state: every agent's next breaker when that is feasible
+    together, else only the owner of the teacher's next one; if not even that (not met in practice),
+    everyone stays and that breaker is dropped. ``pending``: the teacher's order, updated in place."""
     state = env.breaker_state
-    joint = {}
+    pending[:] = [b for b in pending if not state[b]]
+    stay = {g: env.actions.stay(g, state) for g in env.group_names}
+    joint = dict(stay)
     for g, breakers in env.group_breakers.items():
         mine = next((b for b in pending if b in breakers), None)
-        joint[g] = env.actions.stay(g, state) if mine is None else 2 * breakers.index(mine)
-    if pending and not env.grid.is_feasible(env.joint_next_state(joint)):
-        owner = next(g for g, breakers in env.group_breakers.items() if pending[0] in breakers)
-        joint = {g: a if g == owner else env.actions.stay(g, state) for g, a in joint.items()}
-    return joint
+        if mine is not None:
+            joint[g] = 2 * breakers.index(mine)
+    if not pending or env.grid.is_feasible(env.joint_next_state(joint)):
+        return joint
+    owner = next(g for g, breakers in env.group_breakers.items() if pending[0] in breakers)
+    alone = {**stay, owner: joint[owner]}
+    if env.grid.is_feasible(env.joint_next_state(alone)):
+        return alone
+    pending.pop(0)
+    return stay
 
 
 def alternatives(env: RestorationEnv, group: str, action: int) -> torch.Tensor:
@@ -69,24 +78,18 @@ def alternatives(env: RestorationEnv, group: str, action: int) -> torch.Tensor:
 
 
 def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
-    """One teacher episode of ``env.horizon`` steps, as a collector would return it, plus
-    ``(group, "demo_alternatives")``."""
+    """One teacher episode of ``env.horizon`` steps (TorchRL's ``rollout``, as a collector would return
+    it), plus ``(group, "demo_alternatives")``."""
     td = env.reset()
-    pending = [b for b in teacher_order(cfg, env.grid) if not env.breaker_state[b]]
-    steps = []
-    for _ in range(env.horizon):
-        joint = teacher_actions(env, pending)
-        if pending and not env.grid.is_feasible(env.joint_next_state(joint)):
-            pending.pop(0)  # not even the teacher's own next state (not met in practice): skip it, all stay
-            joint = {g: env.actions.stay(g, env.breaker_state) for g in joint}
-        for g, a in joint.items():
+    pending = teacher_order(cfg, env.grid)
+
+    def teacher(td: TensorDictBase) -> TensorDictBase:
+        for g, a in teacher_actions(env, pending).items():
             td[g, "action"] = torch.tensor(a)
             td[g, "demo_alternatives"] = alternatives(env, g, a)
-        td = env.step(td)
-        steps.append(td.clone())
-        pending = [b for b in pending if not env.breaker_state[b]]
-        td = env.step_mdp(td)
-    return torch.stack(steps)
+        return td
+
+    return env.rollout(env.horizon, teacher, auto_reset=False, tensordict=td)
 
 
 def demonstrations(env: RestorationEnv, cfg: Config) -> TensorDictBase | None:

@@ -71,5 +71,5 @@ def test_batched_demonstration_losses_equal_the_per_agent_ones(setup):
         a.demonstrate(episodes, margin=0.05, weight=1.0)
     batched = BatchedDQN(agents, cfg.agent)
     samples = [a.demos.sample() for a in agents]
-    stacked = batched.margin_losses(batched.stack_samples(samples))
+    stacked = batched.margin_losses(batched.stack_samples(samples, demos=True))
     torch.testing.assert_close(stacked, torch.stack([a.margin_loss(s) for a, s in zip(agents, samples)]))

@@ -32,7 +32,7 @@ train:
   demonstrations: 0    # DQN from demonstrations: this many teacher episodes (scenario=random: the teacher split,
                        #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
                        #   update adds a TD loss and a large-margin loss on a sample of them (0: none)
-  teacher: greedy      # greedy: the centralized look-ahead greedy | milp: the per-scenario optimum (slower)
+  teacher: greedy      # greedy: the centralized look-ahead greedy | milp: the per-scenario MILP's answer (optimal or bounded, slower)
   demo_margin: 0.05    # the teacher's action must score this much above every other (rewards are fractions of the total)
   demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes

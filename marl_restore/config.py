@@ -121,7 +121,7 @@ class TrainConfig:
     exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
-    teacher: str = choice("greedy", "milp")  # who plays them: the look-ahead greedy or the per-scenario optimum
+    teacher: str = choice("greedy", "milp")  # who plays them: the look-ahead greedy or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
     demo_weight: float = number(ge=0)  # weight of that loss beside the TD losses
     eval_every: int = number(ge=1)

@@ -1,6 +1,6 @@
 """Teacher demonstrations for DQN from demonstrations (Hester et al., AAAI 2018).
 
-A centralized teacher (the look-ahead greedy, or the per-scenario optimum) is played as decentralized
+A centralized teacher (the look-ahead greedy, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
 next breaker (a state the teacher itself checked); an agent with nothing left to close stays. The
@@ -44,7 +44,8 @@ def teacher_order(cfg: Config, grid) -> list[int]:
 
 def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
     """One joint action towards the teacher's state: every agent's next breaker when that is feasible
-    together, else only the owner of the teacher's next one; if not even that (not met in practice),
+    together, else only the owner of the teacher's next one; if not even that (on IEEE123: 14 of 3000 steps
+    in 200 episodes, where earlier parallel closes left a state the teacher never checked),
     everyone stays and that breaker is dropped. ``pending``: the teacher's order, updated in place."""
     state = env.breaker_state
     pending[:] = [b for b in pending if not state[b]]

@@ -29,6 +29,8 @@ train:
   exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
   refusals: false      # true: each step also stores one masked-out action per agent, rolled back with the
                        #   penalty, so the unmasked decentralized execution knows what the mask ruled out
+  conflicts: false     # true: when the repair overrules a first joint action, each agent's first choice is also
+                       #   stored rolled back with the penalty: execution has no repair and would refuse it
   demonstrations: 0    # DQN from demonstrations: this many teacher episodes (scenario=random: the teacher split,
                        #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
                        #   update adds a TD loss and a large-margin loss on a sample of them (0: none)

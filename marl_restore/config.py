@@ -120,6 +120,7 @@ class TrainConfig:
     repair: bool = MISSING  # the paper's joint-action repair while masked
     exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
+    conflicts: bool = MISSING  # also learn that a first choice the repair had to overrule is refused (execution has no repair)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
     teacher: str = choice("greedy", "milp")  # who plays them: the look-ahead greedy or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much

@@ -65,15 +65,18 @@ class DQNAgent:
         return large_margin(q, sample[self.action_key].unsqueeze(-1), sample[self.name, "demo_alternatives"],
                             self.demo_margin).mean()
 
-    def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None) -> None:
+    def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None,
+               conflict_penalty: float | None = None) -> None:
         """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``
-        also :meth:`refusals` of it."""
+        also :meth:`refusals` of it, with ``conflict_penalty`` its :meth:`conflicts`."""
         steps = batch.select(*self.keys).reshape(-1)
+        rejected = steps.get((self.name, "rejected"), None)
+        steps = steps.exclude((self.name, "rejected"))  # a new view: the batch keeps the key
         self.buffer.extend(steps)
-        if refusal_penalty is not None:
-            refused = self.refusals(steps, refusal_penalty)
-            if refused is not None:
-                self.buffer.extend(refused)
+        for extra in (self.refusals(steps, refusal_penalty) if refusal_penalty is not None else None,
+                      self.conflicts(steps, rejected, conflict_penalty) if conflict_penalty is not None else None):
+            if extra is not None:
+                self.buffer.extend(extra)
 
     def refusals(self, steps: TensorDictBase, penalty: float) -> TensorDictBase | None:
         """What execution, which has no mask, needs the Q-network to know: per step whose mask ruled
@@ -87,6 +90,22 @@ class DQNAgent:
         actions = torch.multinomial((~mask[rows]).float(), 1).squeeze(-1)
         refused[self.action_key] = actions
         refused[self.mask_key][torch.arange(len(rows)), actions] = True
+        refused["next", self.name] = steps[rows][self.name].select("observation", "action_mask").clone()
+        refused["next", "reward"] = torch.full_like(refused["next", "reward"], penalty)
+        return refused
+
+    def conflicts(self, steps: TensorDictBase, rejected: torch.Tensor | None, penalty: float) -> TensorDictBase | None:
+        """Per step where the repair overruled the first joint action, this agent's first choice
+        (``rejected``, the selector's ``(name, "rejected")``: -1 where none or where it changes nothing)
+        as execution would meet it: refused, rolled back with ``penalty``, the state unchanged."""
+        if rejected is None:
+            return None
+        rows = (rejected >= 0).nonzero().flatten()
+        if not rows.numel():
+            return None
+        refused = steps[rows].clone()
+        refused[self.action_key] = rejected[rows]
+        refused[self.mask_key][torch.arange(len(rows)), rejected[rows]] = True
         refused["next", self.name] = steps[rows][self.name].select("observation", "action_mask").clone()
         refused["next", "reward"] = torch.full_like(refused["next", "reward"], penalty)
         return refused

@@ -7,7 +7,9 @@ the joint action is invalid, a random agent drops its current choice (its top Q-
 -inf, or the drawn action removed) and re-selects; in ``joint`` mode a random joint action is
 re-drawn whole. An agent left with no choice stays put (a redundant action, valid whenever the
 current state is), so the loop ends.
-The stored action is the executed one.
+The stored action is the executed one. With ``changes`` given, each agent's ``(group, "rejected")`` is its
+own first choice when the first joint action was invalid and that choice changes the state (else -1):
+what decentralized execution, which has no repair, would have had refused (see ``DQNAgent.conflicts``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ class JointEpsilonGreedy(TensorDictModuleBase):
 
     def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
-                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0), exploration: str = "per_agent"):
+                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0), exploration: str = "per_agent",
+                 changes: Callable[[str, int, torch.Tensor], bool] | None = None):
         """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it."""
         super().__init__()
         if exploration not in ("per_agent", "joint"):
@@ -40,7 +43,9 @@ class JointEpsilonGreedy(TensorDictModuleBase):
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
         self.out_keys = [(g, "action") for g in self.groups] + ["repair_rounds"]
-        self.stay_action, self.is_valid = stay_action, is_valid
+        if changes is not None:
+            self.out_keys += [(g, "rejected") for g in self.groups]
+        self.stay_action, self.is_valid, self.changes = stay_action, is_valid, changes
         self.generator = torch.Generator().manual_seed(seed)
         self.step(0)
 
@@ -71,7 +76,7 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
 
         actions = {g: pick(g) for g in self.groups}
-        rounds = 0
+        first, rounds = dict(actions), 0
         while self.is_valid is not None and not self.is_valid(actions, state):
             rounds += 1
             g = self.groups[int(torch.randint(len(self.groups), (1,), generator=self.generator))]
@@ -84,4 +89,8 @@ class JointEpsilonGreedy(TensorDictModuleBase):
         for g in self.groups:
             td.set((g, "action"), torch.tensor(actions[g], dtype=torch.int64))
         td.set("repair_rounds", torch.tensor([rounds], dtype=torch.int64))
+        if self.changes is not None:
+            for g in self.groups:
+                refused = rounds > 0 and self.changes(g, first[g], state)
+                td.set((g, "rejected"), torch.tensor(first[g] if refused else -1, dtype=torch.int64))
         return td

@@ -279,7 +279,7 @@ class RestorationEnv(EnvBase):
                 self.selector(tensordict.copy())
                 self.selector_probe = False
             chosen = self.selector(tensordict.copy())
-            for key in [(g, "action") for g in self.group_names] + ["repair_rounds"]:
+            for key in self.selector.out_keys:  # the actions, repair_rounds and (train.conflicts) the rejected
                 tensordict.get(key).copy_(chosen.get(key))
         nxt = self.joint_next_state(tensordict)
         result = self.grid.evaluate(nxt)

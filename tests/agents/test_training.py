@@ -276,3 +276,36 @@ def test_refusals_teach_what_the_mask_ruled_out():
     agents[0].extend(batch, refusal_penalty=-1.0)
     assert len(agents[0].buffer) == steps.numel() + refused.numel()
     assert math.isfinite(agents[0].update())
+
+
+def test_conflicts_teach_what_execution_would_refuse():
+    env = RestorationEnv("ieee13", horizon=10, mask_check="budget")
+    g1, g2 = env.group_names
+    state = env.grid.post_outage_state
+    masks, changes = env.action_masks(state), env.actions.changes
+    stay = {g: env.actions.stay(g, state) for g in (g1, g2)}
+    conflict = next((a, b) for a in masks[g1].nonzero().flatten().tolist() for b in masks[g2].nonzero().flatten().tolist()
+                    if changes(g1, a, state) and changes(g2, b, state) and not env.is_joint_valid({g1: a, g2: b}, state)
+                    and env.is_joint_valid({g1: a, g2: stay[g2]}, state) and env.is_joint_valid({g1: stay[g1], g2: b}, state))
+    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, env.is_joint_valid, schedule=(0.0, 0.0, 0.0),
+                                  changes=changes)
+    td = env.reset()
+    for g, a in zip((g1, g2), conflict):  # each agent's best is its half of a pair that fits alone, not together
+        td.set((g, "action_value"), torch.nn.functional.one_hot(torch.tensor(a), env.n_actions[g]).float())
+    out = selector(td.clone())
+    assert int(out["repair_rounds"]) > 0
+    assert (int(out[g1, "rejected"]), int(out[g2, "rejected"])) == conflict  # the first choices, which execution refuses
+    executed = {g: int(out[g, "action"]) for g in (g1, g2)}
+    assert env.is_joint_valid(executed, state) and tuple(executed.values()) != conflict
+    step = env.step(out).unsqueeze(0)
+    agents = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
+    for agent, action in zip(agents, conflict):
+        agent.extend(step, conflict_penalty=-1.0)
+        assert len(agent.buffer) == 2 and (agent.name, "rejected") not in agent.buffer[:].keys(True)
+        lesson = agent.buffer[1]
+        assert int(lesson[agent.action_key]) == action and float(lesson["next", "reward"]) == -1.0
+        assert torch.equal(lesson["next", agent.name, "observation"], step[0][agent.name, "observation"])  # rolled back
+    for g in (g1, g2):  # a first choice the repair keeps is no conflict
+        td.set((g, "action_value"), torch.nn.functional.one_hot(torch.tensor(stay[g]), env.n_actions[g]).float())
+    out = selector(td.clone())
+    assert int(out["repair_rounds"]) == 0 and int(out[g1, "rejected"]) == int(out[g2, "rejected"]) == -1

@@ -6,11 +6,15 @@ picks an action from its own observation, never asking to close a breaker it see
 The joint action is solved in OpenDSS before it is carried out (fresh, or cached for learning
 curves); an infeasible one is rejected and not executed, so no violating state is ever reached
 (``violations`` counts executed violating states: 0 by construction). Each agent whose action was
-rejected is told so, the only feedback it gets, and backs off at random (the decentralized form of
-the paper's repair, where a random agent drops its choice): with probability 1/2 it bans that
-action until the state changes and picks its next best, else it asks again. The coin is seeded, so
-an execution is reproducible. The sequence ends at the horizon (which also bounds the attempts) or
-when the joint action changes nothing.
+rejected is told so, the only feedback it gets, and backs off at random, as stations sharing a
+channel do: with probability 1/2 it waits one step (stays) before asking again, else it asks again
+at once; an action rejected twice in the same state is banned until the state changes (the agent
+then takes its next best). Waiting keeps each agent's own order, so the most valuable close is not
+given up for a lesser one that happens to fit (the earlier rule, ban at the first rejection with
+probability 1/2, gave up 22-76 % in three IEEE13 test scenarios that way). The coin is seeded, so an
+execution is reproducible. A step where every agent that would move waits passes idle. The sequence
+ends at the horizon (which also bounds the attempts) or when the joint action changes nothing and
+nobody waits.
 
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
 """
@@ -61,25 +65,34 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
         return out
 
     banned = {g: never(g, state) for g in env.group_names}
+    strikes: dict[tuple[str, int], int] = {}  # (group, action): rejections in the current state
+    waiting: set[str] = set()
     sequence, rejected, decide = [], 0, 0.0
     start = time.perf_counter()
     for step in range(1, env.horizon + 1):
         full = torch.tensor(state)
         tick = time.perf_counter()
-        actions = {g: choose(g, env.observer(g, full, current), banned[g]) for g in env.group_names}
+        actions = {g: env.actions.stay(g, state) if g in waiting else choose(g, env.observer(g, full, current), banned[g])
+                   for g in env.group_names}
         decide += time.perf_counter() - tick
+        waited, waiting = bool(waiting), set()
         nxt = env.joint_next_state(actions, state)
-        if nxt == state:
+        if nxt == state and not waited:
             break
-        result = check(nxt)  # the power-flow check before the joint action is carried out
+        result = check(nxt) if nxt != state else current  # the power-flow check before the joint action is carried out
         if result.feasible:
-            state, current = nxt, result
-            banned = {g: never(g, state) for g in env.group_names}
+            if nxt != state:
+                state, current = nxt, result
+                banned, strikes = {g: never(g, state) for g in env.group_names}, {}
         else:
             rejected += 1
             for g, a in actions.items():
-                if env.actions.changes(g, a, state) and torch.rand((), generator=coins) < 0.5:
-                    banned[g].add(a)
+                if env.actions.changes(g, a, state):
+                    strikes[g, a] = strikes.get((g, a), 0) + 1
+                    if strikes[g, a] >= 2:
+                        banned[g].add(a)
+                    elif torch.rand((), generator=coins) < 0.5:
+                        waiting.add(g)
         sequence.append({"step": step, "actions": {g: env.actions.label(g, a, grid.breaker_names)
                                                    for g, a in actions.items()},
                          "executed": result.feasible, "violations": list(result.violations),

@@ -3,6 +3,7 @@ IEEE123 and IEEE8500, nothing restored without DER capacity, results carrying st
 
 import dataclasses
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from marl_restore.errors import ConfigError
 from marl_restore.grid import RestorationGrid, load_spec
 from marl_restore.optimum import enumerate_optimum, resolve_method, solve_optimum
 from marl_restore.optimum.milp import read_network, solve_milp
+from marl_restore.optimum.milp.model import IslandModel
 
 
 @pytest.mark.parametrize("der_rating", ["per_phase", "total"])
@@ -137,3 +139,15 @@ def test_a_tight_round_budget_reports_bounded_with_a_valid_bound():
     found = solve_milp(grid, max_rounds=1)
     assert found["status"] == "bounded" and found["best"].feasible
     assert found["best"].restored_weighted <= exact <= found["upper_bound_weighted"] + 1e-6
+
+
+def test_a_time_limit_before_any_incumbent_reports_bounded_not_an_error():
+    grid = RestorationGrid("ieee123")
+    net = read_network(grid)
+    model = IslandModel(net, 0, net.scenario(), 1e-4)
+    on, value, bound = model.solve(0.0)  # 0.01 s: HiGHS stops before its first incumbent
+    assert on is None and bound <= model.everything() and math.isfinite(bound)
+    for limit in (0.0, 0.3):  # no round at all, then one round cut short
+        found = solve_milp(grid, time_limit=limit)
+        assert found["status"] == "bounded" and found["best"].feasible
+        assert found["best"].restored_weighted <= found["upper_bound_weighted"] < math.inf

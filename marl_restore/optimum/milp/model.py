@@ -205,8 +205,10 @@ class IslandModel:
                 h.changeRowBounds(row, -INF, float(radius))
 
     # ------------------------------------------------------------------ solve and cuts
-    def solve(self, time_limit: float, start: set[int] | None = None) -> tuple[set[int], float, float] | None:
-        """(energized controllable sections, objective, dual bound), or None when infeasible. ``start``:
+    def solve(self, time_limit: float, start: set[int] | None = None) -> tuple[set[int] | None, float, float] | None:
+        """(energized controllable sections, objective, dual bound), or None when infeasible; the
+        sections are None when the time limit ended before HiGHS found any (the bound is then HiGHS's
+        dual bound, at most every section's weight). ``start``:
         sections of an OpenDSS-feasible state, HiGHS's first incumbent (it completes the continuous
         columns; a start that breaks a row is dropped by HiGHS). ``pool`` then holds every incumbent
         HiGHS found on the way, best last."""
@@ -221,14 +223,19 @@ class IslandModel:
         if status == highspy.HighsModelStatus.kInfeasible:
             return None
         info = self.h.getInfo()
-        if info.primal_solution_status != 2:
-            raise RuntimeError(f"HiGHS stopped without a solution: {self.h.modelStatusToString(status)}")
+        if info.primal_solution_status != 2:  # the time limit came before any incumbent: a bound only
+            self.pool = []
+            return None, -INF, min(float(info.mip_dual_bound), self.everything())
         col = np.asarray(self.h.getSolution().col_value)
         on = {s for s, c in self.e.items() if col[c] > 0.5}
         self.pool = [{s for s, c in self.e.items() if x.col_value[c] > 0.5} for x in self.h.getSavedMipSolutions()]
         self.last_loss = float(col[self.loss_p])
         value = float(sum(self.data.weight[s] for s in on))
         return on, value, max(float(info.mip_dual_bound), value)
+
+    def everything(self) -> float:
+        """The trivial bound: every section that may close energized."""
+        return float(sum(self.data.weight[s] for s in self.e if s not in self.data.forbidden))
 
     def add_cut(self, terms: dict[int, float], lower: float) -> None:
         """sum(coef x e_s) >= lower over sections (cover and no-good cuts, solve.py)."""

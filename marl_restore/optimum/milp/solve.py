@@ -137,6 +137,8 @@ def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadl
     if found is None:
         return None
     on, value, bound = found
+    if on is None:  # out of time before an incumbent: the bound still holds
+        return {"bound": bound, "cuts": []}
     tangent = model.loss_bound(on) > model.last_loss + TANGENT_TOL
     if tangent:  # the candidate's loss column sits below the bound: a tangent there cuts it off
         model.add_tangent(on)
@@ -187,7 +189,7 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     if start is not None:
         for search in searches:
             search.seed(start)
-    bounds = {k: float("inf") for k in range(len(models))}
+    bounds = {k: m.everything() for k, m in enumerate(models)}  # valid before any solve
     cuts, rounds, open_ = {"cover": 0, "no_good": 0}, 0, set(range(len(models)))
     while open_ and rounds < max_rounds and time.perf_counter() < deadline:
         rounds += 1

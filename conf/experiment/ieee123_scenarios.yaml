@@ -32,3 +32,4 @@ train:
 # scenarios): breakers + refusals + no opening, 1000 episodes, seeds 0-2: 33, 38, 26 %; the MLP at 500
 # episodes (eps_decay 0.01): refusals + no opening, seeds 0-2: 41, 42, 37 %; no opening alone 33 %;
 # neither 37 % (seed 0). So the MLP with these settings stays.
+# env.reward=gain (seeds 0-2): 13.5 / 11.2 / 13.3 % mean gap, 7.2 / 22.8 / 5.3 % refused (level: 13.7 / 12.5 / 11.8 %, 17.7 / 18.9 / 16.7 %).

@@ -25,4 +25,4 @@ train:
   demonstrations: 300    # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
   demo_margin: 0.05
 # 100 test scenarios, seeds 0 / 1 / 2: without demonstrations 2.19 / 2.80 / 2.53 % mean gap (median 1.4-2.4 %);
-# with them (this file) see docs/scenarios.md; their worst cases are per-phase limits of pv1 the agents cannot see.
+# with them (this file): 1.02 / 0.80 / 0.67 % (worst 4.8-7.3 %, 15-23 % of steps refused); docs/scenarios.md.

@@ -44,3 +44,21 @@ def marl_cli():
         return subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
 
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def joint_conflict():
+    """``joint_conflict(env)``: {group: action} of a two-agent env at its post-outage state, two closes
+    that each fit alone (the other agent staying) but not together."""
+
+    def find(env) -> dict[str, int]:
+        g1, g2 = env.group_names
+        state = env.grid.post_outage_state
+        masks, changes, valid = env.action_masks(state), env.actions.changes, env.is_joint_valid
+        stay = {g: env.actions.stay(g, state) for g in (g1, g2)}
+        return next({g1: a, g2: b} for a in masks[g1].nonzero().flatten().tolist()
+                    for b in masks[g2].nonzero().flatten().tolist()
+                    if changes(g1, a, state) and changes(g2, b, state) and not valid({g1: a, g2: b}, state)
+                    and valid({g1: a, g2: stay[g2]}, state) and valid({g1: stay[g1], g2: b}, state))
+
+    return find

@@ -278,15 +278,13 @@ def test_refusals_teach_what_the_mask_ruled_out():
     assert math.isfinite(agents[0].update())
 
 
-def test_conflicts_teach_what_execution_would_refuse():
+def test_conflicts_teach_what_execution_would_refuse(joint_conflict):
     env = RestorationEnv("ieee13", horizon=10, mask_check="budget")
     g1, g2 = env.group_names
     state = env.grid.post_outage_state
-    masks, changes = env.action_masks(state), env.actions.changes
+    changes = env.actions.changes
     stay = {g: env.actions.stay(g, state) for g in (g1, g2)}
-    conflict = next((a, b) for a in masks[g1].nonzero().flatten().tolist() for b in masks[g2].nonzero().flatten().tolist()
-                    if changes(g1, a, state) and changes(g2, b, state) and not env.is_joint_valid({g1: a, g2: b}, state)
-                    and env.is_joint_valid({g1: a, g2: stay[g2]}, state) and env.is_joint_valid({g1: stay[g1], g2: b}, state))
+    conflict = tuple(joint_conflict(env).values())
     selector = JointEpsilonGreedy(env.group_names, env.actions.stay, env.is_joint_valid, schedule=(0.0, 0.0, 0.0),
                                   changes=changes)
     td = env.reset()

@@ -329,17 +329,12 @@ def test_execution_never_opens_when_opening_is_off():
     assert "cb646" in kept["closed_breakers"] and kept["steps"] == 1
 
 
-def test_refused_agents_back_off_by_waiting_and_keep_their_best_close():
+def test_refused_agents_back_off_by_waiting_and_keep_their_best_close(joint_conflict):
     from marl_restore.policies import execute
 
     env = RestorationEnv("ieee13", horizon=10, mask_check="budget")
     g1, g2 = env.group_names
-    state = env.grid.post_outage_state
-    masks, changes = env.action_masks(state), env.actions.changes
-    stay = {g: env.actions.stay(g, state) for g in (g1, g2)}
-    first = next({g1: a, g2: b} for a in masks[g1].nonzero().flatten().tolist() for b in masks[g2].nonzero().flatten().tolist()
-                 if changes(g1, a, state) and changes(g2, b, state) and not env.is_joint_valid({g1: a, g2: b}, state)
-                 and env.is_joint_valid({g1: a, g2: stay[g2]}, state) and env.is_joint_valid({g1: stay[g1], g2: b}, state))
+    first = joint_conflict(env)
     labels = {g: env.actions.label(g, a, env.grid.breaker_names) for g, a in first.items()}
 
     def prefer(group, obs, banned):  # each agent's best is its half of a pair that fits alone, not together

@@ -145,7 +145,7 @@ def test_a_time_limit_before_any_incumbent_reports_bounded_not_an_error():
     grid = RestorationGrid("ieee123")
     net = read_network(grid)
     model = IslandModel(net, 0, net.scenario(), 1e-4)
-    on, value, bound = model.solve(0.0)  # 0.01 s: HiGHS stops before its first incumbent
+    on, value, bound = model.solve(0.0)  # no time: HiGHS stops before its first incumbent
     assert on is None and bound <= model.everything() and math.isfinite(bound)
     for limit in (0.0, 0.3):  # no round at all, then one round cut short
         found = solve_milp(grid, time_limit=limit)

@@ -212,7 +212,7 @@ class IslandModel:
         sections of an OpenDSS-feasible state, HiGHS's first incumbent (it completes the continuous
         columns; a start that breaks a row is dropped by HiGHS). ``pool`` then holds every incumbent
         HiGHS found on the way, best last."""
-        self.h.setOptionValue("time_limit", max(float(time_limit), 0.01))
+        self.h.setOptionValue("time_limit", max(float(time_limit), 0.0))  # 0: HiGHS stops at once
         if start is not None:
             cols = np.array(list(self.e.values()), dtype=np.int32)
             self.h.setSolution(len(cols), cols, np.array([float(s in start) for s in self.e]))

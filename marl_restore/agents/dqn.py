@@ -86,13 +86,7 @@ class DQNAgent:
         rows = (~mask).any(-1).nonzero().flatten()
         if not rows.numel():
             return None
-        refused = steps[rows].clone()
-        actions = torch.multinomial((~mask[rows]).float(), 1).squeeze(-1)
-        refused[self.action_key] = actions
-        refused[self.mask_key][torch.arange(len(rows)), actions] = True
-        refused["next", self.name] = steps[rows][self.name].select("observation", "action_mask").clone()
-        refused["next", "reward"] = torch.full_like(refused["next", "reward"], penalty)
-        return refused
+        return self._rolled_back(steps, rows, torch.multinomial((~mask[rows]).float(), 1).squeeze(-1), penalty)
 
     def conflicts(self, steps: TensorDictBase, rejected: torch.Tensor | None, penalty: float) -> TensorDictBase | None:
         """Per step where the repair overruled the first joint action, this agent's first choice
@@ -103,9 +97,15 @@ class DQNAgent:
         rows = (rejected >= 0).nonzero().flatten()
         if not rows.numel():
             return None
+        return self._rolled_back(steps, rows, rejected[rows], penalty)
+
+    def _rolled_back(self, steps: TensorDictBase, rows: torch.Tensor, actions: torch.Tensor,
+                     penalty: float) -> TensorDictBase:
+        """Steps ``rows`` with ``actions`` refused: admitted by the stored mask (so the chosen value is
+        finite), ``penalty`` as reward, the next observation the unchanged one."""
         refused = steps[rows].clone()
-        refused[self.action_key] = rejected[rows]
-        refused[self.mask_key][torch.arange(len(rows)), rejected[rows]] = True
+        refused[self.action_key] = actions
+        refused[self.mask_key][torch.arange(len(rows)), actions] = True
         refused["next", self.name] = steps[rows][self.name].select("observation", "action_mask").clone()
         refused["next", "reward"] = torch.full_like(refused["next", "reward"], penalty)
         return refused

@@ -77,11 +77,12 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
         decide += time.perf_counter() - tick
         waited, waiting = bool(waiting), set()
         nxt = env.joint_next_state(actions, state)
-        if nxt == state and not waited:
+        moved = nxt != state
+        if not moved and not waited:
             break
-        result = check(nxt) if nxt != state else current  # the power-flow check before the joint action is carried out
+        result = check(nxt) if moved else current  # the power-flow check before the joint action is carried out
         if result.feasible:
-            if nxt != state:
+            if moved:
                 state, current = nxt, result
                 banned, strikes = {g: never(g, state) for g in env.group_names}, {}
         else:

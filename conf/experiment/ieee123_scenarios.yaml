@@ -22,7 +22,7 @@ train:
   eval_every: 25
   demonstrations: 1000   # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
   demo_margin: 0.1
-# Seed 0 on 100 test scenarios: 12.9 % mean gap in 7.6 min of training (3000 episodes without
+# Seeds 0-2 with the submitted code: 14.3 / 14.5 / 12.5 % mean gap (13 min each, three at once). Earlier: seed 0 12.9 % in 7.6 min (3000 episodes without
 # demonstrations: 15.9 / 17.2 / 17.3 % over seeds 0-2 in 15 min each); 300 demonstrations, margin 0.05,
 # 3000 episodes: 16.1 %; 3000 demonstrations: 15.2 %; margin 0.3 with demo_weight 3: 14.0 % (seed 0).
 # Speed settings (3000 episodes trained in 10.3 min on 2 cores, three seeds at once): masks from the

@@ -30,6 +30,10 @@ class IslandModel:
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("mip_rel_gap", gap)
         self.h.setOptionValue("mip_improving_solution_save", True)  # every incumbent: candidates beside the best
+        # Speed only (the proof is HiGHS's dual bound either way): a one-solution heuristic pool and no
+        # restarts took the per-scenario mean on 20 IEEE123 test scenarios from 5.85 s to 4.19 s (docs/optimum.md).
+        self.h.setOptionValue("mip_pool_soft_limit", 1)
+        self.h.setOptionValue("mip_allow_restart", False)
         self.h.changeObjectiveSense(highspy.ObjSense.kMaximize)
         self.e = {s: self._col(0.0, 1.0, integer=True) for s in self.island.sections}
         self._der_columns()

@@ -6,9 +6,9 @@ defaults:
 task: train
 experiment_name: ieee123_single_masked
 env:
-  horizon: 26   # one switch per step: as many steps as breakers, so any state is reachable
+  horizon: 75   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run (README)
   masked: true
   single_agent: true
 train:
-  episodes: 500
-  eps_decay: 0.01
+  episodes: 1500   # the paper's IEEE123 budget (the multi-agent rows train 500)
+  eps_decay: 0.0033   # epsilon at eps_min by the last episodes, as 0.01 does over 500

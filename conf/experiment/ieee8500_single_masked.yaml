@@ -6,7 +6,7 @@ defaults:
 task: train
 experiment_name: ieee8500_single_masked
 env:
-  horizon: 77   # one switch per step: as many steps as breakers, so any state is reachable
+  horizon: 150   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run (README)
   masked: true
   mask_check: budget   # masks from the exact budget screen; the repair's joint check runs OpenDSS
   single_agent: true

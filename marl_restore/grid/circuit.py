@@ -21,6 +21,8 @@ from .spec import FeederSpec, SpecError
 from .topology import Topology
 
 _CWD_LOCK = threading.Lock()  # OpenDSS moves the process-wide cwd (compile, and a new context's data path)
+SOURCE_PU = 1.0  # a grid-forming Vsource's EMF, pu of its bus base
+SOURCE_OHMS = 0.0001  # its r1 = x1 = r0 = x0
 
 
 def new_context():
@@ -174,7 +176,7 @@ class Circuit(Topology):
         """DERs: every unit is a PQ generator; grid-forming units also get a Vsource behind a switch."""
         spec, dss = self.spec, self.dss
         self.der_names = [d.name for d in spec.ders]
-        rated_amps, der_nodes = [], []
+        rated_amps, der_nodes, source_kv = [], [], []
         for d in spec.ders:
             bus = d.bus.split(".")[0]
             dss.Circuit.SetActiveBus(bus)
@@ -190,12 +192,18 @@ class Circuit(Topology):
             kv = kv_ln * math.sqrt(3) if d.phases > 1 else kv_ln
             self._cmd(f"new generator.{d.name} bus1={bus}.{ph} phases={d.phases} kv={kv:.6f} kw=0 kvar=0 "
                       "model=1 vminpu=0.5 vmaxpu=1.5")
+            source_kv.append(SOURCE_PU * kv_ln if d.mode == "grid_forming" else math.nan)
             if d.mode == "grid_forming":
-                self._cmd(f"new vsource.{d.name}_gfm bus1={d.name}_gfm.{ph} phases=3 basekv={kv:.6f} pu=1.0 "
-                          "r1=0.0001 x1=0.0001 r0=0.0001 x0=0.0001")
+                z = f"r1={SOURCE_OHMS} x1={SOURCE_OHMS} r0={SOURCE_OHMS} x0={SOURCE_OHMS}"
+                self._cmd(f"new vsource.{d.name}_gfm bus1={d.name}_gfm.{ph} phases=3 basekv={kv:.6f} "
+                          f"pu={SOURCE_PU} {z}")
                 self._cmd(f"new line.{d.name}_gfm phases=3 bus1={d.name}_gfm.{ph} bus2={bus}.{ph} switch=yes "
                           "normamps=100000 emergamps=100000")
         self.der_rated_amps = np.array(rated_amps)  # per phase, at nominal voltage
+        # grid-forming units: the Vsource's EMF per phase (kV line-to-neutral; nan for PQ units) and the
+        # magnitude of its per-phase series impedance (ohm; equal sequence impedances: no mutual part)
+        self.der_source_kv = np.array(source_kv)
+        self.source_impedance_ohms = math.hypot(SOURCE_OHMS, SOURCE_OHMS)
         self.der_nodes = der_nodes  # the bus nodes (phases) each DER connects to
 
     def _apply_outage(self) -> None:

@@ -11,6 +11,7 @@ MILP built once and warm-started (task=evaluate, task=benchmark).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 from ..config import Config, MILPConfig, merged
@@ -164,6 +165,11 @@ def _recheck(grid: RestorationGrid, summary: dict) -> None:
 
 def default_milp_options() -> dict:
     """conf/config.yaml's optimum.milp section (the one place its defaults are written)."""
+    return dict(_default_milp_options())
+
+
+@functools.cache
+def _default_milp_options() -> dict:
     import yaml
     from importlib import resources
 

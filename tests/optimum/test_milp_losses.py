@@ -61,3 +61,30 @@ def test_ieee123_isolated_optimum_unchanged_by_the_loss_bound(der_rating, expect
     assert found["status"] == "optimal" and found["cuts_consistent"]
     assert found["best"].restored_weighted == pytest.approx(expected)
     assert found["upper_bound_weighted"] == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize("coupling", ["isolated", "networked"])
+def test_reference_phase_disc_holds_every_feasible_state(coupling):
+    """Row 6 for the reference unit: each phase's apparent power at its Vsource terminal stays within
+    the source-EMF disc (EMF plus the drop on the source impedance, times the rated current), on
+    feasible states of scenarios; and the disc is tight: some state comes within 10 % of it."""
+    grid = RestorationGrid("ieee123", coupling=coupling)
+    sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
+    net = read_network(grid)
+    closest = 0.0
+    for index in (None, 0, 1):
+        grid.set_scenario(Scenario() if index is None else draw_scenario(grid, sampler, index))
+        radius = net.scenario().der_source_phase_kva
+        for state in feasible_states(grid, [tuple(greedy_plan(grid)["state"])], seed=index or 0):
+            grid.evaluate_fresh(state)  # the engine now holds this state's solution
+            for island in net.islands:
+                ref = island.reference
+                if not set(grid.energized_sections(state)) & set(island.core):
+                    continue
+                grid.dss.Circuit.SetActiveElement(f"vsource.{grid.der_names[ref]}_gfm")
+                powers = np.asarray(grid.dss.CktElement.Powers()[:6])
+                s_phase = np.abs(powers[0::2] + 1j * powers[1::2])
+                assert s_phase.max() <= radius[ref] + 1e-9, (coupling, index, state, s_phase, radius[ref])
+                closest = max(closest, s_phase.max() / radius[ref])
+    grid.set_scenario(Scenario())
+    assert closest > 0.9, closest

@@ -203,8 +203,12 @@ class IslandModel:
         per_phase = grid.spec.limits.der_rating == "per_phase"
         for i, rows in self.polygons.items():
             pq_unit = i != isl.reference
-            radius = data.der_phase_kva[i] * (len(grid.der_nodes[i]) if pq_unit else 1) if per_phase \
-                else data.der_kva[i]
+            if not per_phase:
+                radius = data.der_kva[i]
+            elif pq_unit:  # its three-phase (P, Q): phases x the per-phase bound
+                radius = data.der_phase_kva[i] * len(grid.der_nodes[i])
+            else:
+                radius = data.der_source_phase_kva[i]
             for row, _ in rows:
                 h.changeRowBounds(row, -INF, float(radius))
 

@@ -53,7 +53,8 @@ class ScenarioData:
     weight: np.ndarray  # weighted rated kW of each section's controllable loads
     core_weighted: float  # weighted rated kW of the always-on loads
     der_kw: np.ndarray  # kW cap with the engine's tolerance
-    der_phase_kva: np.ndarray  # per-phase apparent-power bound (per_phase rating)
+    der_phase_kva: np.ndarray  # per-phase apparent-power bound of a PQ unit (per_phase rating)
+    der_source_phase_kva: np.ndarray  # the same for a grid-forming unit while it is the reference
     der_kva: np.ndarray  # three-phase apparent-power bound (total rating)
     forbidden: set[int]  # sections behind a breaker that may not close
     load_kw: np.ndarray  # per load: the least kW it draws in the voltage band (rated x factor)
@@ -105,11 +106,16 @@ class Network:
         tol = 1.0 + lim.der_tolerance
         phases = np.array([len(p) for p in grid.der_nodes])
         forbidden = {grid.breaker_sections[b][1] for b in grid.forbidden}
+        # the reference's phase current through its Vsource, whose terminal voltage is at most its EMF
+        # plus the drop on its series impedance (not v_max: docs/optimum.md, row 6)
+        amps = grid.der_rated_amps * tol
+        source_kva = amps * (grid.der_source_kv + grid.source_impedance_ohms * amps / 1000.0)
         return ScenarioData(
             demand_p=kw[:, None] * self.split, demand_q=kvar[:, None] * self.split - self.shunt_kvar * v_hi ** 2,
             weight=np.bincount(grid.load_section[controllable], weighted[controllable], minlength=n),
             core_weighted=float(weighted[~controllable].sum()), der_kw=np.asarray(grid.der_kw_cap) * tol,
-            der_phase_kva=grid.der_kva_cap / phases * v_hi * tol, der_kva=grid.der_kva_cap * tol,
+            der_phase_kva=grid.der_kva_cap / phases * v_hi * tol, der_source_phase_kva=source_kva,
+            der_kva=grid.der_kva_cap * tol,
             forbidden=forbidden, load_kw=grid.load_rated_kw * factor)
 
 

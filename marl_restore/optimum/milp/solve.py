@@ -24,6 +24,10 @@ from .network import Island, Network, read_network
 MONOTONE_DER = ("der_kw:", "der_kva:")
 THERMAL = ("line_rating", "transformer_rating")
 TANGENT_TOL = 1e-6  # kW: a candidate's loss column this far below its loss bound earns a tangent
+# HiGHS's own stop (bound - incumbent <= this x gap x incumbent) leaves a margin under the island's
+# proof rule (bound - answer <= gap x bound) once its incumbent passes OpenDSS: a looser HiGHS gap is
+# fewer nodes per round (0.5 cost 30 % more nodes than 0.9 on dumped IEEE123 round models)
+HIGHS_GAP_SHARE = 0.9
 
 
 def island_state(net: Network, k: int, on: set[int]) -> tuple[int, ...]:
@@ -177,7 +181,7 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
         net.refresh()
     data = net.scenario()
     if models is None:
-        models = [IslandModel(net, k, data, gap / 2) for k in range(len(net.islands))]
+        models = [IslandModel(net, k, data, HIGHS_GAP_SHARE * gap) for k in range(len(net.islands))]
     else:
         for m in models:
             m.set_scenario(data)

@@ -33,3 +33,6 @@ train:
 # episodes (eps_decay 0.01): refusals + no opening, seeds 0-2: 41, 42, 37 %; no opening alone 33 %;
 # neither 37 % (seed 0). So the MLP with these settings stays.
 # env.reward=gain (seeds 0-2): 13.5 / 11.2 / 13.3 % mean gap, 7.2 / 22.8 / 5.3 % refused (level: 13.7 / 12.5 / 11.8 %, 17.7 / 18.9 / 16.7 %).
+# Idle steps terminal in the TD targets (a joint action that changes nothing ends the episode for learning,
+# as execution stops there; with env.reward=gain), seed 0: 19.1 % mean gap against 13.5 % without, the
+# policies still stopping after 4.3 steps (4.4 without), so it was not merged.

@@ -36,3 +36,5 @@ train:
 # Idle steps terminal in the TD targets (a joint action that changes nothing ends the episode for learning,
 # as execution stops there; with env.reward=gain), seed 0: 19.1 % mean gap against 13.5 % without, the
 # policies still stopping after 4.3 steps (4.4 without), so it was not merged.
+# The discount with env.reward=gain, seed 0: agent.gamma 0.5 15.5 %, 0.7 13.3 %, 0.9 13.5 % mean gap (about 4 steps
+# each before every agent stays), so the paper's 0.9 stays.

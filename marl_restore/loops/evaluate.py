@@ -44,6 +44,8 @@ BASELINES = ("greedy", "greedy_local", "milp")
 def make_policy(cfg: Config, grid: RestorationGrid):
     """(name, run function, the trained run's id or None): ``run()`` restores the grid's active scenario."""
     source = cfg.policy
+    if cfg.fill != "none" and source in BASELINES:
+        raise ConfigError(f"fill: completes a learned policy, not policy={source}")
     if source in ("greedy", "milp"):
         if source == "greedy":
             return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
@@ -68,7 +70,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     agents = make_agents(env, trained.agent)
     load_weights(agents, folder)
     run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else None
-    return "learned", lambda: execute(env, LearnedPolicy(agents)), run_id
+    if cfg.fill == "greedy_local" and env.observer.kind != "local":
+        raise ConfigError(f"fill: greedy_local reads the local observation; {source} was trained with "
+                          f"env.observation={trained.env.observation}")
+    fill = GreedyLocal(env) if cfg.fill == "greedy_local" else None
+    return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill), run_id
 
 
 def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
@@ -129,7 +135,7 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
-    return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
+    return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
             "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
             "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
 

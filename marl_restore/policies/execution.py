@@ -16,6 +16,13 @@ execution is reproducible. A step where every agent that would move waits passes
 ends at the horizon (which also bounds the attempts) or when the joint action changes nothing and
 nobody waits.
 
+With ``fill`` (e.g. :class:`marl_restore.policies.GreedyLocal`), once every agent stays the agents
+take turns, one per step in group order (a shared step clock; no messages): the agent whose turn it
+is asks for ``fill``'s choice from its own observation, every other agent stays; a refused close,
+which then did not fit on its own, is banned for that agent. It ends when a whole round of turns asks
+for nothing, or after ``env.horizon`` x agents asks. Each agent can tell that everyone stayed from
+its own observation: in a networked island every energized load changes every DER's output fraction.
+
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
 """
 
@@ -47,10 +54,10 @@ def _record(grid, state, current, sequence, rejected, seconds, decision_seconds)
 
 
 @torch.inference_mode()
-def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
+def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose | None = None) -> dict:
     """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
     encoding and observations). ``fresh=False`` reads cached power flows: for learning curves;
-    ``seed``: the back-off coins'."""
+    ``seed``: the back-off coins'; ``fill``: the turn-taking completion once everyone stays."""
     grid = env.grid
     env.observer.refresh()  # the observations of the grid's active scenario
     check = grid.evaluate_fresh if fresh else grid.evaluate
@@ -99,7 +106,42 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0) -> dict:
                          "executed": result.feasible, "violations": list(result.violations),
                          "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
                          "restored_rated_kw": current.restored_rated_kw})
+    if fill is not None:
+        state, current, more, decide_fill = _fill(env, fill, state, current, check, never, sequence)
+        rejected, decide = rejected + more, decide + decide_fill
     return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
+
+
+def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tuple:
+    """The turn-taking completion (module docstring); appends its steps to ``sequence``."""
+    groups, limit = env.group_names, env.horizon * len(env.group_names)
+    banned = {g: never(g, state) for g in groups}
+    rejected, decide, asks, quiet, turn = 0, 0.0, 0, 0, 0
+    while quiet < len(groups) and asks < limit:
+        g = groups[turn % len(groups)]
+        turn += 1
+        tick = time.perf_counter()
+        action = fill(g, env.observer(g, torch.tensor(state), current), banned[g])
+        decide += time.perf_counter() - tick
+        actions = {h: action if h == g else env.actions.stay(h, state) for h in groups}
+        nxt = env.joint_next_state(actions, state)
+        if nxt == state:
+            quiet += 1
+            continue
+        asks += 1
+        result = check(nxt)
+        if result.feasible:
+            state, current, quiet = nxt, result, 0
+            banned = {h: banned[h] | never(h, state) for h in groups}
+        else:
+            rejected += 1
+            banned[g].add(action)
+        sequence.append({"step": len(sequence) + 1, "actions": {h: env.actions.label(h, a, env.grid.breaker_names)
+                                                                for h, a in actions.items()},
+                         "executed": result.feasible, "violations": list(result.violations),
+                         "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
+                         "restored_rated_kw": current.restored_rated_kw})
+    return state, current, rejected, decide
 
 
 def execute_plan(grid, states: list[tuple[int, ...]], fresh: bool = True, decision_seconds: float = 0.0) -> dict:

@@ -54,6 +54,39 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
     assert (tmp_path / "gap_distribution.png").stat().st_size > 5000
 
 
+def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
+    """fill=greedy_local on the same scenarios: never less restored than without (it only adds closes
+    that pass the check), 0 violations, one agent asking per completion step; refused only with a learned policy."""
+    monkeypatch.chdir(tmp_path)
+    overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
+    plain, filled = (evaluate_task(compose(overrides + extra)) for extra in ([], ["fill=greedy_local"]))
+    assert filled["fill"] == "greedy_local" and filled["violations"] == 0
+    for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
+        assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
+    assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
+    with pytest.raises(ConfigError, match="fill: completes a learned policy"):
+        evaluate_task(compose(["scenario=random", "policy=greedy", "fill=greedy_local"]))
+
+
+def test_fill_takes_turns_and_bans_what_was_refused():
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget", horizon=5)
+    stay = lambda g, obs, banned: env.actions.idle(g, bool(obs[0] == 1))  # noqa: E731
+    result = execute(env, stay, fill=GreedyLocal(env))
+    steps = result["sequence"]
+    assert steps and result["violations"] == 0 and result["restored_weighted"] > 0
+    asked, closed = [], set()
+    for s in steps:  # every step of the completion: exactly one agent asks, the others stay
+        moving = [(g, a) for g, a in s["actions"].items() if a.startswith("close") and a.split()[1] not in closed]
+        assert len(moving) == 1
+        asked.append((moving[0], s["executed"]))
+        if s["executed"]:
+            closed.add(moving[0][1].split()[1])
+    assert closed == set(result["closed_breakers"])
+    refused = [m for m, ok in asked if not ok]
+    assert len(refused) == len(set(refused))  # a refused close is never asked again
+    assert result["rejected"] == len(refused) and len(steps) <= env.horizon * len(env.group_names)
+
+
 def test_every_policy_sees_the_same_scenarios(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     names = {}

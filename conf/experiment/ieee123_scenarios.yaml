@@ -14,15 +14,18 @@ env:
   single_agent: false
   observation: local
   mask_check: budget
+  reward: gain   # with gamma 0.7: 13.3 / 11.9 / 13.1 % mean gap, 3.8 / 5.5 / 6.4 % with fill=greedy_local at
+                 #   evaluation (seeds 0-2); the level reward with gamma 0.9: 14.4 / 14.6 %, 8.3 / 7.1 % (seeds 0-1)
 agent:
   batched: true
+  gamma: 0.7
 train:
   episodes: 1500
   eps_decay: 0.004
   eval_every: 25
   demonstrations: 1000   # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
   demo_margin: 0.1
-# Seeds 0-2 with the submitted code: 14.3 / 14.5 / 12.5 % mean gap (13 min each, three at once). Earlier: seed 0 12.9 % in 7.6 min (3000 episodes without
+# Before reward gain and gamma 0.7 (level, 0.9), seeds 0-2: 14.3 / 14.5 / 12.5 % mean gap (13 min each, three at once). Earlier: seed 0 12.9 % in 7.6 min (3000 episodes without
 # demonstrations: 15.9 / 17.2 / 17.3 % over seeds 0-2 in 15 min each); 300 demonstrations, margin 0.05,
 # 3000 episodes: 16.1 %; 3000 demonstrations: 15.2 %; margin 0.3 with demo_weight 3: 14.0 % (seed 0).
 # Speed settings (3000 episodes trained in 10.3 min on 2 cores, three seeds at once): masks from the
@@ -37,4 +40,4 @@ train:
 # as execution stops there; with env.reward=gain), seed 0: 19.1 % mean gap against 13.5 % without, the
 # policies still stopping after 4.3 steps (4.4 without), so it was not merged.
 # The discount with env.reward=gain, seed 0: agent.gamma 0.5 15.5 %, 0.7 13.3 %, 0.9 13.5 % mean gap (about 4 steps
-# each before every agent stays), so the paper's 0.9 stays.
+# each before every agent stays); with fill=greedy_local 0.5 6.3 %, 0.7 3.8 % (docs/scenarios.md), hence 0.7.

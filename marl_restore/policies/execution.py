@@ -101,15 +101,19 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
                         banned[g].add(a)
                     elif torch.rand((), generator=coins) < 0.5:
                         waiting.add(g)
-        sequence.append({"step": step, "actions": {g: env.actions.label(g, a, grid.breaker_names)
-                                                   for g, a in actions.items()},
-                         "executed": result.feasible, "violations": list(result.violations),
-                         "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
-                         "restored_rated_kw": current.restored_rated_kw})
+        sequence.append(_step(env, step, actions, result, current))
     if fill is not None:
         state, current, more, decide_fill = _fill(env, fill, state, current, check, never, sequence)
         rejected, decide = rejected + more, decide + decide_fill
     return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
+
+
+def _step(env, step: int, actions: dict, result, current) -> dict:
+    """One entry of an execution's sequence: the joint action asked, whether it ran, the state after."""
+    return {"step": step, "actions": {g: env.actions.label(g, a, env.grid.breaker_names) for g, a in actions.items()},
+            "executed": result.feasible, "violations": list(result.violations),
+            "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
+            "restored_rated_kw": current.restored_rated_kw}
 
 
 def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tuple:
@@ -136,11 +140,7 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         else:
             rejected += 1
             banned[g].add(action)
-        sequence.append({"step": len(sequence) + 1, "actions": {h: env.actions.label(h, a, env.grid.breaker_names)
-                                                                for h, a in actions.items()},
-                         "executed": result.feasible, "violations": list(result.violations),
-                         "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
-                         "restored_rated_kw": current.restored_rated_kw})
+        sequence.append(_step(env, len(sequence) + 1, actions, result, current))
     return state, current, rejected, decide
 
 

@@ -56,7 +56,7 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
 
 def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
     """fill=greedy_local on the same scenarios: never less restored than without (it only adds closes
-    that pass the check), 0 violations, one agent asking per completion step; refused only with a learned policy."""
+    that pass the check), 0 violations; refused for a baseline policy."""
     monkeypatch.chdir(tmp_path)
     overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
     plain, filled = (evaluate_task(compose(overrides + extra)) for extra in ([], ["fill=greedy_local"]))

@@ -17,7 +17,8 @@ seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_local or milp
 fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
-                     #   closing their local greedy's best breaker (marl_restore/policies/execution.py)
+                     #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
+                     #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:

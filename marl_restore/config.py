@@ -205,7 +205,7 @@ class Config:
     experiment_name: str = MISSING
     plan: Optional[str] = MISSING
     policy: Optional[str] = MISSING
-    fill: str = choice("none", "greedy_local")  # task=evaluate, a learned policy: the turn-taking completion
+    fill: str = choice("none", "greedy_local", "greedy_local_budget")  # task=evaluate, a learned policy: the turn-taking completion
     feeder: FeederConfig = MISSING
     feeders: FeedersConfig = MISSING
     env: EnvConfig = MISSING

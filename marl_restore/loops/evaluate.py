@@ -32,6 +32,7 @@ from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
+from ..policies.budget import screened
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
@@ -70,10 +71,10 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     agents = make_agents(env, trained.agent)
     load_weights(agents, folder)
     run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else None
-    if cfg.fill == "greedy_local" and env.observer.kind != "local":
-        raise ConfigError(f"fill: greedy_local reads the local observation; {source} was trained with "
+    if cfg.fill != "none" and env.observer.kind != "local":
+        raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
-    fill = GreedyLocal(env) if cfg.fill == "greedy_local" else None
+    fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill == "greedy_local_budget")
     return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill), run_id
 
 

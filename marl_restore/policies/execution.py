@@ -22,6 +22,8 @@ is asks for ``fill``'s choice from its own observation, every other agent stays;
 which then did not fit on its own, is banned for that agent. It ends when a whole round of turns asks
 for nothing, or after ``env.horizon`` x agents asks. Each agent can tell that everyone stayed from
 its own observation: in a networked island every energized load changes every DER's output fraction.
+A ``fill`` with memory (:class:`marl_restore.policies.budget.LocalBudget`) is reset at the start and,
+after each of its executed closes, shown the mover's own observation (``observe``).
 
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
 """
@@ -64,6 +66,8 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
     state = grid.post_outage_state
     current = check(state)
     coins = torch.Generator().manual_seed(seed)
+    for policy in (choose, fill):  # a policy with memory (the local budget screen) starts afresh
+        getattr(policy, "reset", lambda: None)()
 
     def never(g: str, state) -> set[int]:  # each agent sees its own breakers' service flags and status
         out = {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
@@ -136,6 +140,8 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         result = check(nxt)
         if result.feasible:
             state, current, quiet = nxt, result, 0
+            if hasattr(fill, "observe"):  # the mover measures its own DERs after its close
+                fill.observe(g, env.observer(g, torch.tensor(state), current))
             banned = {h: banned[h] | never(h, state) for h in groups}
         else:
             rejected += 1

@@ -55,15 +55,17 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
 
 
 def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
-    """fill=greedy_local on the same scenarios: never less restored than without (it only adds closes
-    that pass the check), 0 violations; refused for a baseline policy."""
+    """fill=greedy_local (and its budget-screened variant) on the same scenarios: never less restored
+    than without (it only adds closes that pass the check), 0 violations; refused for a baseline."""
     monkeypatch.chdir(tmp_path)
     overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
-    plain, filled = (evaluate_task(compose(overrides + extra)) for extra in ([], ["fill=greedy_local"]))
-    assert filled["fill"] == "greedy_local" and filled["violations"] == 0
-    for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
-        assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
-    assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
+    plain, *fills = (evaluate_task(compose(overrides + extra))
+                     for extra in ([], ["fill=greedy_local"], ["fill=greedy_local_budget"]))
+    for filled, name in zip(fills, ("greedy_local", "greedy_local_budget")):
+        assert filled["fill"] == name and filled["violations"] == 0
+        for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
+            assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
+        assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
     with pytest.raises(ConfigError, match="fill: completes a learned policy"):
         evaluate_task(compose(["scenario=random", "policy=greedy", "fill=greedy_local"]))
 

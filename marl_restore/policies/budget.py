@@ -1,0 +1,106 @@
+"""The local budget screen (``local_budget=true``): each agent skips the closes that its own
+measurements say its island cannot carry, instead of asking and being refused.
+
+DERs in one island share its demand in proportion to available kW, so every unit's output fraction
+``f`` is the island's loading and the island has ``(1 - f) x A`` kW spare, ``A`` its available kW. An
+agent does not know ``A``; it holds a lower bound, the largest of:
+- its own DERs' available kW (its island holds them);
+- the demand it has energized itself over ``f`` (that demand is part of the island's);
+- after each of its own closes in the turn-taking fill (the only step that moves then), the kW it
+  energized over the rise of ``f`` it measured; islands only grow while breakers close, so the
+  largest such estimate stays a lower bound.
+A close whose energized demand x (1 + ``margin``) exceeds ``(1 - f) x`` that bound is not asked for
+(``margin``: losses and voltage-dependent loads). The screen is on total kW only; the per-phase limits
+and the voltage band are left to the execution check. Everything it reads is in the agent's ``local``
+observation and its microgrid's fixed layout.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .execution import Choose
+
+MARGIN = 0.05  # losses and voltage-dependent loads, over the rated demand a close energizes
+RISE = 0.003  # the smallest rise of the output fraction an estimate is taken from
+
+
+class LocalBudget:
+    """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
+
+    def __init__(self, env, choose: Choose, margin: float = MARGIN):
+        if env.observer.kind != "local":
+            raise ValueError("local_budget reads the local observation: build the env with env.observation=local")
+        self.env, self.choose, self.margin = env, choose, margin
+        grid = env.grid
+        self.rating = {g: grid.base_der_kw[d] / max(float(grid.base_der_kw[d].sum()), 1e-9)
+                       for g, d in env.observer.group_ders.items()}  # per own DER, over the group's rating
+        self.parent = {g: env.observer.parents(g) for g in env.group_names}
+        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
+                         for g, ps in self.parent.items()}
+        self.reset()
+
+    def reset(self) -> None:
+        """A new restoration: forget the island estimates."""
+        self.estimate: dict[str, float] = {}
+        self.asked: dict[str, tuple[float, float]] = {}
+
+    def _read(self, group: str, observation: torch.Tensor):
+        n, m = len(self.env.group_breakers[group]), len(self.rating[group])
+        status = observation[:n].numpy() > 0.5
+        demand = observation[2 * n:3 * n].numpy()  # over the group's DER rating, like every kW here
+        available = float((observation[4 * n:4 * n + m].numpy() * self.rating[group]).sum())
+        loading = float(observation[4 * n + m:4 * n + 2 * m].max()) if m else 1.0
+        return n, status, demand, available, loading
+
+    def _energizes(self, group: str, status, demand, i: int) -> float:
+        """Demand a close of own breaker ``i`` energizes: 0 behind an open own breaker, else its section
+        and what hangs on it through closed own breakers."""
+        parent = self.parent[group][i]
+        if parent >= 0 and not status[parent]:
+            return 0.0
+        total, stack = 0.0, [i]
+        while stack:
+            j = stack.pop()
+            total += demand[j]
+            stack += [c for c in self.children[group][j] if status[c]]
+        return total
+
+    def spare(self, group: str, observation: torch.Tensor) -> float:
+        """The island's spare kW this agent can vouch for (over its DER rating)."""
+        n, status, demand, available, loading = self._read(group, observation)
+        on = [self._live(group, status, i) for i in range(n)]
+        served = float(demand[on].sum())
+        bound = max(available, served * (1 - self.margin) / loading if loading > 1e-6 else 0.0, self.estimate.get(group, 0.0))
+        return max(1.0 - loading, 0.0) * bound
+
+    def _live(self, group: str, status, i: int) -> bool:
+        while i >= 0:
+            if not status[i]:
+                return False
+            i = self.parent[group][i]
+        return True
+
+    def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
+        n, status, demand, _, loading = self._read(group, observation)
+        spare = self.spare(group, observation)
+        kw = {i: self._energizes(group, status, demand, i) for i in range(n) if not status[i]}
+        over = {2 * i for i, k in kw.items() if k * (1 + self.margin) > spare}
+        action = self.choose(group, observation, banned | over)
+        i = action // 2
+        self.asked[group] = (loading, kw.get(i, 0.0) if action % 2 == 0 and i < n else 0.0)
+        return action
+
+    def observe(self, group: str, observation: torch.Tensor) -> None:
+        """After this agent's own executed close, alone in its step: learn the island's available kW."""
+        before, kw = self.asked.get(group, (0.0, 0.0))
+        loading = self._read(group, observation)[4]
+        if kw > 0 and loading - before > RISE:
+            self.estimate[group] = max(self.estimate.get(group, 0.0), kw / (loading - before))
+
+
+def screened(env, choose: Choose | None, on: bool) -> Choose | None:
+    """``choose`` behind the screen when ``on`` (``None`` stays ``None``)."""
+    return LocalBudget(env, choose) if on and choose is not None else choose
+
+

@@ -1,0 +1,75 @@
+"""The local budget screen (fill=greedy_local_budget) on real IEEE123 power flows."""
+
+import random
+
+import torch
+
+from marl_restore.env import RestorationEnv
+from marl_restore.grid.scenario import ScenarioSampler, draw_scenario
+from marl_restore.policies import GreedyLocal, execute
+from marl_restore.policies.budget import LocalBudget
+
+SCENARIOS = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), priority_probability=0.2,
+                            priority_weight=(2.0, 5.0), stuck_open=0.1, faulted=0.05, seed=5)
+
+
+def island_kw(grid, state, result, ders):
+    """(available, spare) kW of the island holding ``ders``, from the power flow."""
+    island = next(s for s in grid.islands(state) if grid.der_section[ders[0]] in s)
+    members = [i for i, s in enumerate(grid.der_section) if s in island]
+    available = float(grid.der_kw_cap[members].sum())
+    return available, available - float(sum(result.der_kw[i] for i in members))
+
+
+def stay(env):
+    return lambda g, obs, banned: env.actions.idle(g, bool(obs[0] == 1))
+
+
+def test_spare_never_exceeds_the_island_spare():
+    """On random feasible states of random scenarios, what each agent vouches for is at most what its
+    island has spare, and so is every estimate it learned in a fill."""
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget")
+    grid, budget, rng = env.grid, LocalBudget(env, GreedyLocal(env)), random.Random(0)
+    checked = learned = 0
+    for index in range(4):
+        grid.set_scenario(draw_scenario(grid, SCENARIOS, index))
+        env.observer.refresh()
+        budget.reset()  # the last fill's estimates belong to the last scenario
+        state = list(grid.post_outage_state)
+        for _ in range(12):
+            result = grid.evaluate(tuple(state))
+            for g in env.group_names:
+                ders, rating = env.observer.group_ders[g], float(grid.base_der_kw[env.observer.group_ders[g]].sum())
+                _, spare = island_kw(grid, tuple(state), result, ders)
+                assert budget.spare(g, env.observer(g, torch.tensor(state), result)) * rating <= spare + 1e-6
+                checked += 1
+            closes = [b for b, s in enumerate(state) if not s and b not in grid.forbidden]
+            rng.shuffle(closes)
+            nxt = next((b for b in closes if grid.is_feasible(state[:b] + [1] + state[b + 1:])), None)
+            if nxt is None:
+                break
+            state[nxt] = 1
+        final = grid.evaluate(tuple(execute(env, stay(env), fill=budget)["state"]))  # the estimates a fill learns
+        learned += len(budget.estimate)
+        for g, estimate in budget.estimate.items():
+            ders = env.observer.group_ders[g]
+            available, _ = island_kw(grid, final.state, final, ders)
+            assert estimate * float(grid.base_der_kw[ders].sum()) <= available * 1.02
+    grid.set_scenario(draw_scenario(grid, SCENARIOS, 0))
+    assert checked > 100 and learned > 0
+
+
+def test_budget_fill_asks_less_in_vain_and_stays_safe():
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget")
+    plain, screened = GreedyLocal(env), LocalBudget(env, GreedyLocal(env))
+    refused = {"plain": 0, "screened": 0}
+    for index in range(5):
+        env.grid.set_scenario(draw_scenario(env.grid, SCENARIOS, index))
+        env.observer.refresh()
+        for name, fill in (("plain", plain), ("screened", screened)):
+            result = execute(env, stay(env), fill=fill)
+            assert result["violations"] == 0 and env.grid.evaluate_fresh(tuple(result["state"])).feasible
+            refused[name] += result["rejected"]
+            if name == "screened":
+                assert result["restored_weighted"] > 0
+    assert refused["screened"] < refused["plain"]

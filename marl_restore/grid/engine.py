@@ -87,6 +87,7 @@ class RestorationGrid(PowerFlow, Circuit):
             self.dss.Loads.kW(float(kw[i]))
             self.dss.Loads.kvar(float(kvar[i]))
         self.load_rated_kw, self.load_rated_kvar = kw, kvar
+        self._last_solve = None  # the engine's solution is of the last scenario's demand
         self.load_weight = np.asarray(scenario.weights) if scenario.weights is not None else self.base_load_weight
         self.forbidden = frozenset(scenario.stuck_open) | {
             b for b, ends in enumerate(self._breaker_ends) if set(ends) & scenario.faulted}

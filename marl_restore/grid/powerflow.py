@@ -52,7 +52,11 @@ class PowerFlow:
         in ``GridResult.violations``), ``element`` (node, line or transformer), ``der``, ``phase``,
         ``value``, ``limit_value`` and ``section``; empty when the state is feasible."""
         state = tuple(int(s) for s in state)
-        result = self._solve(state)  # the engine now holds this state's solution
+        last = getattr(self, "_last_solve", None)
+        if last is not None and last[0] in (state, self.canonical(state)):
+            result = last[1]  # the engine still holds this state's solution (a check just solved it)
+        else:
+            result = self._solve(state)  # the engine now holds this state's solution
         if not result.converged:
             return [violation("convergence")]
         dss, lim = self.dss, self.spec.limits
@@ -175,7 +179,8 @@ class PowerFlow:
                 p_target[ders], q_target[ders] = p_want, q_want
             if done:
                 break
-        return self._read(state, converged, load_on, energized_sections, p_out, q_out, reference)
+        self._last_solve = (state, self._read(state, converged, load_on, energized_sections, p_out, q_out, reference))
+        return self._last_solve[1]
 
     def _shares(self, ders: list[int]) -> np.ndarray:
         """Each unit's share of its island's output: its kW rating over the island's (equal if all 0)."""

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from marl_restore.grid import RestorationGrid, load_spec
+from marl_restore.grid.scenario import Scenario
 from marl_restore.grid.spec import spec_path
 from marl_restore.optimum import enumerate_optimum
 
@@ -101,6 +102,36 @@ def test_explain_names_elements_and_sections(grid):
     for v in named:
         if v["element"] is not None:
             assert v["section"] >= 0 and v["value"] is not None
+
+
+def test_explain_right_after_a_check_reads_the_same_as_a_fresh_solve(per_phase):
+    """explain reuses the solve a check just made (the engine still holds it): the same violations as
+    when it solves again (values to solver precision: OpenDSS starts from the last solution), on IEEE13
+    states that fail, and after a scenario change it solves anew."""
+
+    def named(state):
+        return [({k: v for k, v in d.items() if k != "value"}, d["value"]) for d in per_phase.explain(state)]
+
+    def same(a, b):
+        return [x for x, _ in a] == [x for x, _ in b] and all(
+            u == pytest.approx(v, rel=1e-6) for (_, u), (_, v) in zip(a, b))
+
+    failing = [s for s in itertools.product((0, 1), repeat=9) if not per_phase.evaluate_fresh(s).feasible][:40]
+    assert len(failing) == 40
+    for state in failing:
+        per_phase.evaluate_fresh(per_phase.post_outage_state)
+        fresh = named(state)  # solves: the engine held another state
+        per_phase.evaluate_fresh(state)
+        assert same(named(state), fresh)
+    per_phase.evaluate_fresh(failing[0])
+    base = named(failing[0])  # reused
+    per_phase.set_scenario(Scenario(load_scale=[1.3] * len(per_phase.load_names)))
+    try:
+        scaled = named(failing[0])  # not the base demand's solution, though the engine last solved this state
+        per_phase.evaluate_fresh(per_phase.post_outage_state)
+        assert same(scaled, named(failing[0])) and not same(scaled, base)
+    finally:
+        per_phase.set_scenario(Scenario())
 
 
 def test_cache_returns_the_fresh_result(grid):

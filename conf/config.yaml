@@ -19,6 +19,7 @@ policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, gre
 fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
                      #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
                      #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
+turns: false         # task=evaluate, a learned policy: true = its agents take turns from the first step too
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:

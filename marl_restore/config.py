@@ -206,6 +206,7 @@ class Config:
     plan: Optional[str] = MISSING
     policy: Optional[str] = MISSING
     fill: str = choice("none", "greedy_local", "greedy_local_budget")  # task=evaluate, a learned policy: the turn-taking completion
+    turns: bool = MISSING  # task=evaluate, a learned policy: its agents take turns from the first step
     feeder: FeederConfig = MISSING
     feeders: FeedersConfig = MISSING
     env: EnvConfig = MISSING

@@ -43,7 +43,7 @@ KEEP = 2  # complete checkpoints kept: the newest and the one before it
 PREFIX = "episode_"
 # keys a resumed run may take from the command line: where things are and how they are shown, not what is learned
 FREE = ("train.resume", "train.progress", "train.log_every", "train.torch_threads", "tracking.", "feeders.",
-        "optimum.cache", "plan", "policy", "fill", "scenarios.", "report.", "benchmark.", "map.")
+        "optimum.cache", "plan", "policy", "fill", "turns", "scenarios.", "report.", "benchmark.", "map.")
 
 
 class CheckpointError(ConfigError):

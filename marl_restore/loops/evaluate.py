@@ -47,6 +47,8 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     source = cfg.policy
     if cfg.fill != "none" and source in BASELINES:
         raise ConfigError(f"fill: completes a learned policy, not policy={source}")
+    if cfg.turns and source in BASELINES:
+        raise ConfigError(f"turns: a learned policy's execution, not policy={source}")
     if source in ("greedy", "milp"):
         if source == "greedy":
             return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
@@ -75,7 +77,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
     fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill == "greedy_local_budget")
-    return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill), run_id
+    return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill, turns=cfg.turns), run_id
 
 
 def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
@@ -137,6 +139,7 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
+            "turns": cfg.turns,
             "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
             "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
 

@@ -22,7 +22,8 @@ is asks for ``fill``'s choice from its own observation, every other agent stays;
 which then did not fit on its own, is banned for that agent. It ends when a whole round of turns asks
 for nothing, or after ``env.horizon`` x agents asks. Each agent can tell that everyone stayed from
 its own observation: in a networked island every energized load changes every DER's output fraction.
-A ``fill`` with memory (:class:`marl_restore.policies.budget.LocalBudget`) is reset at the start and,
+With ``turns``, the policy itself runs that way from the post-outage state (no joint actions, so no
+conflicts between agents), then ``fill`` if any. A ``fill`` with memory (:class:`marl_restore.policies.budget.LocalBudget`) is reset at the start and,
 after each of its executed closes, shown the mover's own observation (``observe``).
 
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
@@ -56,10 +57,12 @@ def _record(grid, state, current, sequence, rejected, seconds, decision_seconds)
 
 
 @torch.inference_mode()
-def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose | None = None) -> dict:
+def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose | None = None,
+            turns: bool = False) -> dict:
     """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
     encoding and observations). ``fresh=False`` reads cached power flows: for learning curves;
-    ``seed``: the back-off coins'; ``fill``: the turn-taking completion once everyone stays."""
+    ``seed``: the back-off coins'; ``fill``: the turn-taking completion once everyone stays;
+    ``turns``: ``choose``'s agents take turns from the first step too (no joint actions, no back-off)."""
     grid = env.grid
     env.observer.refresh()  # the observations of the grid's active scenario
     check = grid.evaluate_fresh if fresh else grid.evaluate
@@ -80,7 +83,7 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
     waiting: set[str] = set()
     sequence, rejected, decide = [], 0, 0.0
     start = time.perf_counter()
-    for step in range(1, env.horizon + 1):
+    for step in range(1, 0 if turns else env.horizon + 1):
         full = torch.tensor(state)
         tick = time.perf_counter()
         actions = {g: env.actions.stay(g, state) if g in waiting else choose(g, env.observer(g, full, current), banned[g])
@@ -106,9 +109,9 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
                     elif torch.rand((), generator=coins) < 0.5:
                         waiting.add(g)
         sequence.append(_step(env, step, actions, result, current))
-    if fill is not None:
-        state, current, more, decide_fill = _fill(env, fill, state, current, check, never, sequence)
-        rejected, decide = rejected + more, decide + decide_fill
+    for stage in ([choose] if turns else []) + ([fill] if fill is not None else []):
+        state, current, more, decide_stage = _fill(env, stage, state, current, check, never, sequence)
+        rejected, decide = rejected + more, decide + decide_stage
     return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
 
 

@@ -68,6 +68,10 @@ def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypat
         assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
     with pytest.raises(ConfigError, match="fill: completes a learned policy"):
         evaluate_task(compose(["scenario=random", "policy=greedy", "fill=greedy_local"]))
+    taking_turns = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local"]))
+    assert taking_turns["turns"] and taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
+    with pytest.raises(ConfigError, match="turns: a learned policy's execution"):
+        evaluate_task(compose(["scenario=random", "policy=greedy_local", "turns=true"]))
 
 
 def test_fill_takes_turns_and_bans_what_was_refused():
@@ -87,6 +91,16 @@ def test_fill_takes_turns_and_bans_what_was_refused():
     refused = [m for m, ok in asked if not ok]
     assert len(refused) == len(set(refused))  # a refused close is never asked again
     assert result["rejected"] == len(refused) and len(steps) <= env.horizon * len(env.group_names)
+
+
+def test_turns_run_the_policy_as_the_fill_runs_its_completion():
+    """turns=True: no joint step, the policy asked one agent per step from the post-outage state."""
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget", horizon=5)
+    stay = lambda g, obs, banned: env.actions.idle(g, bool(obs[0] == 1))  # noqa: E731
+    completion = execute(env, stay, fill=GreedyLocal(env))
+    taking_turns = execute(env, GreedyLocal(env), turns=True)
+    assert [s["actions"] for s in taking_turns["sequence"]] == [s["actions"] for s in completion["sequence"]]
+    assert taking_turns["state"] == completion["state"] and taking_turns["rejected"] == completion["rejected"]
 
 
 def test_every_policy_sees_the_same_scenarios(tmp_path, monkeypatch):

@@ -46,10 +46,13 @@ class JointActions:
         """``stay`` from the group's own view: the no-op, or re-asserting its first breaker's status."""
         return self.n_actions[group] - 1 if self.noop else (0 if first_closed else 1)
 
-    def label(self, group: str, action: int, breaker_names: Sequence[str]) -> str:
+    def label(self, group: str, action: int, breaker_names: Sequence[str], state: Sequence[int] | None = None) -> str:
+        """What the action does; with the state it is taken in, ``stay`` for a redundant one."""
         breakers = self.group_breakers[group]
         if action >= 2 * len(breakers):
             return "no-op"
+        if state is not None and not self.changes(group, action, state):
+            return "stay"
         return f"{'close' if action % 2 == 0 else 'open'} {breaker_names[breakers[action // 2]]}"
 
     def masks(self, feeder: np.ndarray | None) -> dict[str, torch.Tensor]:

@@ -90,7 +90,7 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
                    for g in env.group_names}
         decide += time.perf_counter() - tick
         waited, waiting = bool(waiting), set()
-        nxt = env.joint_next_state(actions, state)
+        before, nxt = state, env.joint_next_state(actions, state)
         moved = nxt != state
         if not moved and not waited:
             break
@@ -108,16 +108,18 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
                         banned[g].add(a)
                     elif torch.rand((), generator=coins) < 0.5:
                         waiting.add(g)
-        sequence.append(_step(env, step, actions, result, current))
+        sequence.append(_step(env, step, actions, before, result, current))
     for stage in ([choose] if turns else []) + ([fill] if fill is not None else []):
         state, current, more, decide_stage = _fill(env, stage, state, current, check, never, sequence)
         rejected, decide = rejected + more, decide + decide_stage
     return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
 
 
-def _step(env, step: int, actions: dict, result, current) -> dict:
-    """One entry of an execution's sequence: the joint action asked, whether it ran, the state after."""
-    return {"step": step, "actions": {g: env.actions.label(g, a, env.grid.breaker_names) for g, a in actions.items()},
+def _step(env, step: int, actions: dict, before, result, current) -> dict:
+    """One entry of an execution's sequence: the joint action asked in state ``before`` (a redundant
+    action reads ``stay``), whether it ran, the state after."""
+    names = env.grid.breaker_names
+    return {"step": step, "actions": {g: env.actions.label(g, a, names, before) for g, a in actions.items()},
             "executed": result.feasible, "violations": list(result.violations),
             "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
             "restored_rated_kw": current.restored_rated_kw}
@@ -135,7 +137,7 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         action = fill(g, env.observer(g, torch.tensor(state), current), banned[g])
         decide += time.perf_counter() - tick
         actions = {h: action if h == g else env.actions.stay(h, state) for h in groups}
-        nxt = env.joint_next_state(actions, state)
+        before, nxt = state, env.joint_next_state(actions, state)
         if nxt == state:
             quiet += 1
             continue
@@ -149,7 +151,7 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         else:
             rejected += 1
             banned[g].add(action)
-        sequence.append(_step(env, len(sequence) + 1, actions, result, current))
+        sequence.append(_step(env, len(sequence) + 1, actions, before, result, current))
     return state, current, rejected, decide
 
 

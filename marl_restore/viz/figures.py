@@ -53,7 +53,7 @@ def sequence_plot(sequence: list[dict], available_kw: float, optimum_rated_kw: f
     ax.axhline(available_kw, color="tab:red", ls=":", label="DER capacity")
     ax.axhline(optimum_rated_kw, color="k", ls="--", lw=1, label="optimum (rated kW)")
     for r in sequence:
-        ax.annotate("\n".join(a for a in r["actions"].values() if a != "no-op"), (r["step"], r["restored_kw"]),
+        ax.annotate("\n".join(a for a in r["actions"].values() if a not in ("no-op", "stay")), (r["step"], r["restored_kw"]),
                     fontsize=6, textcoords="offset points", xytext=(2, -24))
     ax.set_xlabel("step")
     ax.set_ylabel("kW")

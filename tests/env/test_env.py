@@ -327,6 +327,8 @@ def test_execution_never_opens_when_opening_is_off():
     assert any(s["actions"]["mg1"] == "open cb646" and s["executed"] for s in default["sequence"][1:])
     kept = execute(RestorationEnv("ieee13", opening=False), toggle)
     assert "cb646" in kept["closed_breakers"] and kept["steps"] == 1
+    # mg2 re-opening an open breaker changes nothing: the record says so instead of "open ..."
+    assert {s["actions"]["mg2"] for s in default["sequence"]} == {"stay"}
 
 
 def test_refused_agents_back_off_by_waiting_and_keep_their_best_close(joint_conflict):

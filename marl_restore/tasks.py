@@ -26,7 +26,7 @@ def run_task(composed: DictConfig) -> dict:
     cfg = typed(composed)
     if cfg.task not in TASKS:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
-    if cfg.task == "train":
+    if cfg.task in ("train", "evaluate"):
         from .tracking import check_store
 
         check_store(cfg)  # before any work, and before torch loads

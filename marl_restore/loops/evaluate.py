@@ -11,13 +11,15 @@ power-flow check before each action (:mod:`marl_restore.policies.execution`). Pe
 weighted load, the optimum (cached, with its status and bound; one MILP per run, reused across the
 scenarios and warm-started from the greedy: :class:`marl_restore.optimum.ScenarioOptima`), the gap to it (and to the bound),
 steps, seconds, violations (executed violating states: 0 by construction) and rejected joint actions. results.json aggregates them;
-scenarios.csv and gap_distribution.png sit beside it.
+scenarios.csv and gap_distribution.png sit beside it; the same go to MLflow as an evaluation run, linked
+to the training run of a learned policy (:mod:`marl_restore.tracking.evaluation`).
 """
 
 from __future__ import annotations
 
 import logging
 import csv
+import json
 import dataclasses
 import statistics
 import time
@@ -36,6 +38,7 @@ from ..policies.budget import screened
 from ..policies.load import fetch_run, load_weights, run_config
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
+from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +75,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     env = RestorationEnv(grid, trained.env)
     agents = make_agents(env, trained.agent)
     load_weights(agents, folder)
-    run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else None
+    run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else trained_run_id(folder)
     if cfg.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
@@ -99,6 +102,15 @@ def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
             heads.remove(h)
         states.append(tuple(state))
     return execute_plan(grid, states, decision_seconds=time.perf_counter() - start)
+
+
+def trained_run_id(folder: Path) -> str | None:
+    """The MLflow run a training run directory logged to (its results.json), if it says."""
+    try:
+        run_id = json.loads((folder / "results.json").read_text()).get("mlflow_run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return run_id if isinstance(run_id, str) and run_id.isalnum() else None
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
@@ -138,10 +150,12 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
-    return {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
-            "turns": cfg.turns,
-            "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
-            "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
+    results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
+               "turns": cfg.turns,
+               "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
+               "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
+    results.update(log_evaluation(cfg, results, out, grid.spec.name))
+    return results
 
 
 def aggregate(rows: list[dict]) -> dict:

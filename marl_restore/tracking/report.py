@@ -82,6 +82,8 @@ def finished_runs(client: MlflowClient, feeders: list[str]) -> tuple[list[table.
             continue
         for run in client.search_runs([experiment.experiment_id], "attributes.status = 'FINISHED'", max_results=50000):
             tags = run.data.tags
+            if tags.get("task") == "evaluate":  # task=evaluate's runs (tracking/evaluation.py): not training
+                continue
             seed = int(tags["seed"]) if tags.get("seed", "").isdigit() else -1
             metrics = {k.removeprefix("final/"): v for k, v in run.data.metrics.items() if k.startswith("final/")}
             record = table.RunRecord(run.info.run_id, feeder, run.info.run_name, seed, run.info.start_time,
@@ -106,6 +108,8 @@ def unfinished(client: MlflowClient, feeder: str) -> dict[str, list[str]]:
     out = {"running": [], "stale": [], "elsewhere": []}
     if experiment is not None:
         for run in client.search_runs([experiment.experiment_id], "attributes.status = 'RUNNING'", max_results=5000):
+            if run.data.tags.get("task") == "evaluate":
+                continue
             alive = process_alive(run.data.tags)
             out["elsewhere" if alive is None else "running" if alive else "stale"].append(run.info.run_id)
     return out

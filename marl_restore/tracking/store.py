@@ -63,6 +63,11 @@ def training_params(cfg: Config) -> dict[str, str]:
     if cfg.scenario.kind == "fixed":
         data["scenario"] = {"kind": "fixed"}
         data["train"].pop("validation_scenarios")
+    return flat_params(data)
+
+
+def flat_params(data: dict) -> dict[str, str]:
+    """Nested config data as MLflow params: dotted keys, values as text within MLflow's length limit."""
     out = {}
 
     def walk(prefix, node):
@@ -206,12 +211,13 @@ class Tracker:
     :class:`Cursor` of what the store took; a failed delivery is retried later, never raised."""
 
     def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str], directory: Path,
-                 resume: dict | None = None):
+                 resume: dict | None = None, params: dict[str, str] | None = None):
         """``resume``: a checkpoint's manifest; its MLflow run continues (back to RUNNING, tagged
-        ``resumed_from_episode``) when this store holds it, else a new run is tagged with it."""
+        ``resumed_from_episode``) when this store holds it, else a new run is tagged with it.
+        ``params``: the run's params (default: the training config, :func:`training_params`)."""
         self.uri, self.timeout, self.retry_seconds = tracking_uri(cfg), cfg.tracking.timeout, cfg.tracking.retry_seconds
         self.experiment, self.run_name, self.directory = experiment, run_name, Path(directory)
-        self.params = [Param(k, v) for k, v in training_params(cfg).items()]
+        self.params = [Param(k, v) for k, v in (training_params(cfg) if params is None else params).items()]
         self.tags = {**source_tags(), **process_tags(), **{k: str(v) for k, v in tags.items()}}
         self.metrics: list[Metric] = []
         self.artifacts: list[tuple[Path, str | None]] = []

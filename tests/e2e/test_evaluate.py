@@ -177,3 +177,43 @@ def test_the_cli_evaluates_a_run_directory(trained, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads((tmp_path / "run" / "results.json").read_text())
     assert out["policy_kind"] == "learned" and out["scenarios"] == 2 and (tmp_path / "run" / "scenarios.csv").is_file()
+    _, run = evaluation_run(f"sqlite:///{tmp_path}/mlflow.db", out)  # a store without the training run: tag, no nesting
+    assert run.data.tags["trained_run_id"] == out["trained_run_id"] and "mlflow.parentRunId" not in run.data.tags
+
+
+def evaluation_run(store: str, results: dict):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    return client, client.get_run(results["mlflow_run_id"])
+
+
+def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, tmp_path):
+    from marl_restore.tracking.report import finished_runs
+
+    store = f"sqlite:///{trained.parent / 'mlflow.db'}"  # the store the training run logged to
+    proc = subprocess.run([sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path / 'run'}", f"tracking.uri={store}",
+                           "task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=2"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads((tmp_path / "run" / "results.json").read_text())
+    training = json.loads((trained / "results.json").read_text())["mlflow_run_id"]
+    client, run = evaluation_run(store, out)
+    assert run.info.status == "FINISHED" and run.info.experiment_id == client.get_run(training).info.experiment_id
+    assert run.data.tags["task"] == "evaluate" and run.data.tags["trained_run_id"] == training
+    assert run.data.tags["mlflow.parentRunId"] == training  # the UI nests it under the training run
+    assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
+    assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == str(trained)
+    assert {"scenarios.csv", "gap_distribution.png"} <= {f.path for f in client.list_artifacts(run.info.run_id)}
+    records, _ = finished_runs(client, ["ieee13"])  # task=report reads training runs only
+    assert training in {r.run_id for r in records} and out["mlflow_run_id"] not in {r.run_id for r in records}
+
+
+def test_an_evaluation_into_an_unusable_store_is_one_error_line_before_any_work(tmp_path):
+    (tmp_path / "not_a_db").write_text("plain text")
+    proc = subprocess.run([sys.executable, "-m", "marl_restore", f"hydra.run.dir={tmp_path / 'run'}",
+                           f"tracking.uri=sqlite:///{tmp_path / 'not_a_db'}", "task=evaluate", "scenario=random",
+                           "policy=greedy", "scenarios.count=2"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2 and last.startswith("error: tracking.uri: ") and "not_a_db" in last, last
+    assert not (tmp_path / "run" / "scenarios.csv").exists()

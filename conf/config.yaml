@@ -43,7 +43,8 @@ train:
   demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
-  keep_best: true      # execute the best-checked policy (most restored, no violation), not the last
+  keep_best: true      # execute the best-checked policy (no violation by construction), not the last
+  best_by: fewest_refused   # fewest refused actions, then most restored | most_restored: the other way round
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
   resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)

@@ -128,6 +128,7 @@ class TrainConfig:
     eval_every: int = number(ge=1)
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
+    best_by: str = choice("fewest_refused", "most_restored")  # keep_best's order of the two check figures
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
     resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint

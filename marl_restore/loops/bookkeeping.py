@@ -150,6 +150,12 @@ class RunBook:
         grid.set_scenario(active)
         return scenarios
 
+    def score(self, value: float, rejected: int) -> tuple[float, float]:
+        """A check's rank for keep_best (``train.best_by``): higher is better."""
+        if self.cfg.train.best_by == "most_restored":
+            return (value, -rejected)
+        return (-rejected, value)
+
     def policy_check(self, episode: int) -> dict[str, float]:
         """The learned decentralized policy without exploration, on cached power flows (the case, or the
         validation scenarios: mean share of each scenario's weighted load restored); keeps the
@@ -165,7 +171,7 @@ class RunBook:
             row, converged = {"policy_share": value, "policy_rejected": rejected}, False
         if self.converged_at is None and converged:
             self.converged_at = episode
-        score = (-rejected, value)
+        score = self.score(value, rejected)
         if self.cfg.train.keep_best and (self.best is None or score >= self.best[0]):  # ties: the later policy
             self.best = (score, episode, [copy.deepcopy(a.qnet.state_dict()) for a in self.agents])
         return row
@@ -262,10 +268,10 @@ class RunBook:
         self.checkpoint()
         if self.validation is None:
             final = execute(self.env, LearnedPolicy(self.agents), fresh=False)
-            final_score, final_value = (-final["rejected"], final["restored_weighted"]), final["restored_weighted"]
+            final_value, rejected = final["restored_weighted"], final["rejected"]
         else:
-            share, rejected = self.validate()
-            final_score, final_value = (-rejected, share), share
+            final_value, rejected = self.validate()
+        final_score = self.score(final_value, rejected)
         selected = self.results["episodes"]
         if self.best is not None and self.best[0] > final_score:
             selected = self.best[1]

@@ -217,3 +217,28 @@ def test_an_evaluation_into_an_unusable_store_is_one_error_line_before_any_work(
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2 and last.startswith("error: tracking.uri: ") and "not_a_db" in last, last
     assert not (tmp_path / "run" / "scenarios.csv").exists()
+
+
+def checks(store: str, run_id: str) -> dict[int, tuple[float, float]]:
+    """Episode -> (validation share, refused actions) of a scenario run's periodic checks."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=store)
+    share = {m.step: m.value for m in client.get_metric_history(run_id, "check/policy_share")}
+    refused = {m.step: m.value for m in client.get_metric_history(run_id, "check/policy_rejected")}
+    return {e: (share[e], refused[e]) for e in share}
+
+
+def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
+    """The executed policy is the best check under train.best_by (ties: the later one)."""
+    first = json.loads((trained / "results.json").read_text())  # the default, fewest_refused
+    seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
+    assert first["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
+    proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
+               "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
+               "train.best_by=most_restored")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads((tmp_path / "run" / "results.json").read_text())
+    seen = checks(f"sqlite:///{tmp_path}/mlflow.db", out["mlflow_run_id"])
+    assert len(seen) == 4 and out["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
+    assert out["final_policy_value"] == pytest.approx(seen[12][0])

@@ -24,5 +24,9 @@ train:
   refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused
   demonstrations: 300    # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
   demo_margin: 0.05
+  best_by: most_restored   # the executed policy: the check that restored most, on 20 validation scenarios
+  validation_scenarios: 20
 # 100 test scenarios, seeds 0 / 1 / 2: without demonstrations 2.19 / 2.80 / 2.53 % mean gap (median 1.4-2.4 %);
-# with them (this file): 1.02 / 0.80 / 0.67 % (worst 4.8-7.3 %, 15-23 % of steps refused); docs/scenarios.md.
+# with them and the default selection (fewest refused first, 5 validation scenarios) 2.88 / 0.78 / 0.50 %
+# (seed 0 executes its episode-25 check); this file: 0.69 / 0.78 / 0.60 % (worst 4.4-8.8 %, 16-20 % of
+# steps refused); README, docs/scenarios.md.

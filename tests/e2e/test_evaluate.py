@@ -231,14 +231,19 @@ def checks(store: str, run_id: str) -> dict[int, tuple[float, float]]:
 
 def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
     """The executed policy is the best check under train.best_by (ties: the later one)."""
-    first = json.loads((trained / "results.json").read_text())  # the default, fewest_refused
+    first = json.loads((trained / "results.json").read_text())  # ieee13_scenarios.yaml: most_restored
     seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
-    assert first["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
-    proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
-               "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-               "train.best_by=most_restored")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads((tmp_path / "run" / "results.json").read_text())
-    seen = checks(f"sqlite:///{tmp_path}/mlflow.db", out["mlflow_run_id"])
-    assert len(seen) == 4 and out["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
-    assert out["final_policy_value"] == pytest.approx(seen[12][0])
+    assert first["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
+    runs = {}
+    for order in ("most_restored", "fewest_refused"):  # the same training, ranked both ways
+        (tmp_path / order).mkdir()
+        proc = cli(tmp_path / order, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
+                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
+                   f"train.best_by={order}")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        runs[order] = json.loads((tmp_path / order / "run" / "results.json").read_text())
+    seen = checks(f"sqlite:///{tmp_path / 'most_restored'}/mlflow.db", runs["most_restored"]["mlflow_run_id"])
+    assert seen == checks(f"sqlite:///{tmp_path / 'fewest_refused'}/mlflow.db", runs["fewest_refused"]["mlflow_run_id"])
+    assert len(seen) == 4 and runs["most_restored"]["final_policy_value"] == pytest.approx(seen[12][0])
+    assert runs["most_restored"]["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
+    assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))

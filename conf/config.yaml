@@ -45,6 +45,7 @@ train:
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (no violation by construction), not the last
   best_by: fewest_refused   # fewest refused actions, then most restored | most_restored: the other way round
+  check_execution: joint    # scenario=random: validation checks as joint steps | turns_budget: as task=evaluate turns=true fill=greedy_local_budget
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
   resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)

@@ -129,6 +129,7 @@ class TrainConfig:
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
     best_by: str = choice("fewest_refused", "most_restored")  # keep_best's order of the two check figures
+    check_execution: str = choice("joint", "turns_budget")  # how the validation checks execute the policy
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
     resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint
@@ -221,6 +222,11 @@ class Config:
     report: ReportConfig = MISSING
     benchmark: BenchmarkConfig = MISSING
     map: MapConfig = MISSING
+
+    def check(self) -> str | None:
+        if self.train.check_execution == "turns_budget" and self.env.observation != "local":
+            return (f"train.check_execution: turns_budget runs the local greedy completion, which needs "
+                    f"env.observation=local (got {self.env.observation})")
 
 
 def validate(node: Any, path: str = "") -> None:

@@ -24,7 +24,8 @@ from ..optimum import feeder_file_digests
 from ..grid.scenario import Scenario, draw_scenario
 from ..viz.figures import sequence_csv, sequence_plot, training_curve
 from ..results import write_results
-from ..policies import LearnedPolicy, execute
+from ..policies import GreedyLocal, LearnedPolicy, execute
+from ..policies.budget import screened
 from . import checkpoint as ckpt
 
 log = logging.getLogger(__name__)
@@ -181,9 +182,11 @@ class RunBook:
         the env's active scenario is put back."""
         grid, active = self.env.grid, self.env.grid.scenario
         shares, rejected = [], 0
+        turns = self.cfg.train.check_execution == "turns_budget"
+        fill = screened(self.env, GreedyLocal(self.env), True) if turns else None
         for scenario in self.validation:
             grid.set_scenario(scenario)
-            result = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            result = execute(self.env, LearnedPolicy(self.agents), fresh=False, fill=fill, turns=turns)
             shares.append(result["restored_weighted"] / grid.total_weighted)
             rejected += result["rejected"]
         grid.set_scenario(active)

@@ -247,3 +247,25 @@ def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
     assert len(seen) == 4 and runs["most_restored"]["final_policy_value"] == pytest.approx(seen[12][0])
     assert runs["most_restored"]["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
     assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
+
+
+def test_checks_can_execute_the_policy_as_task_evaluate_turns_and_budget_does(tmp_path):
+    """train.check_execution changes what the checks measure, not the training."""
+    from mlflow.tracking import MlflowClient
+
+    histories = {}
+    for mode in ("joint", "turns_budget"):
+        (tmp_path / mode).mkdir()
+        proc = cli(tmp_path / mode, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
+                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
+                   f"train.check_execution={mode}")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        out = json.loads((tmp_path / mode / "run" / "results.json").read_text())
+        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / mode}/mlflow.db")
+        histories[mode] = {key: [m.value for m in sorted(client.get_metric_history(out["mlflow_run_id"], key),
+                                                         key=lambda m: m.step)]
+                           for key in ("train/return", "check/policy_share")}
+    assert histories["joint"]["train/return"] == histories["turns_budget"]["train/return"]
+    assert histories["joint"]["check/policy_share"] != histories["turns_budget"]["check/policy_share"]
+    with pytest.raises(ConfigError, match="train.check_execution: turns_budget .* env.observation=local"):
+        compose(["+experiment=ieee13_masked", "train.check_execution=turns_budget"])

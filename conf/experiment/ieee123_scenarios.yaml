@@ -24,6 +24,12 @@ train:
   eps_decay: 0.004
   eval_every: 25
   demonstrations: 1000   # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
+  # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
+  # task=evaluate turns=true fill=greedy_local_budget runs it (seeds 0-2: 5.57 / 7.78 / 8.18 % there,
+  # against 5.57 / 7.53 / 18.33 % with the default joint-step checks, fewest refused first, 5 scenarios)
+  check_execution: turns_budget
+  best_by: most_restored
+  validation_scenarios: 20
   demo_margin: 0.1
 # Before reward gain and gamma 0.7 (level, 0.9), seeds 0-2: 14.3 / 14.5 / 12.5 % mean gap (13 min each, three at once). Earlier: seed 0 12.9 % in 7.6 min (3000 episodes without
 # demonstrations: 15.9 / 17.2 / 17.3 % over seeds 0-2 in 15 min each); 300 demonstrations, margin 0.05,

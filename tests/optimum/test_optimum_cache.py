@@ -6,6 +6,7 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 import yaml
@@ -118,8 +119,10 @@ def test_parallel_writers_of_one_key_never_leave_a_partial_entry(tmp_path):
     writers = [threading.Thread(target=write, args=(e,)) for e in entries]
     for t in writers:
         t.start()
-    try:
-        seen = [read_entry(path, "k") for _ in range(200)]
+    seen, deadline = [], time.monotonic() + 30
+    try:  # read until both writers' entries were seen (at least 200 reads): each read must be whole
+        while len(seen) < 200 or ({e["writer"] for e in seen if e} != {0, 1} and time.monotonic() < deadline):
+            seen.append(read_entry(path, "k"))
     finally:
         stop.set()
         for t in writers:

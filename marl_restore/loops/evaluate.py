@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import csv
-import json
 import dataclasses
 import statistics
 import time
@@ -35,7 +34,7 @@ from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import screened
-from ..policies.load import fetch_run, load_weights, run_config
+from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
 from ..tracking.evaluation import log_evaluation
@@ -102,15 +101,6 @@ def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
             heads.remove(h)
         states.append(tuple(state))
     return execute_plan(grid, states, decision_seconds=time.perf_counter() - start)
-
-
-def trained_run_id(folder: Path) -> str | None:
-    """The MLflow run a training run directory logged to (its results.json), if it says."""
-    try:
-        run_id = json.loads((folder / "results.json").read_text()).get("mlflow_run_id")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return run_id if isinstance(run_id, str) and run_id.isalnum() else None
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:

@@ -9,6 +9,7 @@ with ``torch.load(weights_only=True)``, so a tampered or foreign file is refused
 from __future__ import annotations
 
 import dataclasses
+import json
 import tempfile
 from pathlib import Path
 
@@ -54,6 +55,15 @@ def run_config(folder: Path) -> Config:
     except (OSError, OmegaConfBaseException) as exc:
         raise ConfigError(f"policy: {folder / 'config.yaml'} is unreadable ({str(exc).splitlines()[0]})") from None
     return merged(Config, f"{folder / 'config.yaml'}: ", dataclasses.asdict(compose()), data)
+
+
+def trained_run_id(folder: Path) -> str | None:
+    """The MLflow run a training run directory logged to (its results.json), if it says."""
+    try:
+        run_id = json.loads((folder / "results.json").read_text()).get("mlflow_run_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return run_id if isinstance(run_id, str) and run_id.isalnum() else None
 
 
 def load_weights(agents, folder: Path) -> None:

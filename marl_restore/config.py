@@ -49,6 +49,7 @@ class EnvConfig:
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
     opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
+    turns: bool = MISSING  # agents take turns, one per step in group order (no joint actions, no conflicts)
     single_agent: bool = MISSING
     noop: bool = MISSING
     penalty: float = number(le=0)

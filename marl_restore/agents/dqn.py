@@ -26,6 +26,31 @@ def large_margin(q: torch.Tensor, action: torch.Tensor, alternatives: torch.Tens
     return best - q.gather(-1, action).squeeze(-1)
 
 
+def turn_transitions(episode: TensorDictBase, index: int, keys: list) -> TensorDictBase | None:
+    """Agent ``index``'s own turns in ``episode`` (consecutive steps [T] with a ``turn`` key, env.turns):
+    one transition per turn, from its observation then to its observation at its next turn (or the
+    episode's end), the reward summed over the steps between; a round the batch cuts off is dropped.
+    None when it has no complete turn."""
+    turn, done = episode["turn"].reshape(-1).tolist(), episode["next", "done"].reshape(-1).tolist()
+    rows, ends = [], []
+    for t in (i for i, k in enumerate(turn) if k == index):
+        e = t
+        while not done[e] and e + 1 < len(turn) and turn[e + 1] != index:
+            e += 1
+        if done[e] or e + 1 < len(turn):
+            rows.append(t)
+            ends.append(e)
+    if not rows:
+        return None
+    out = episode[rows].select(*keys)
+    reward = episode["next", "reward"].cumsum(0)
+    later = episode[ends]["next"]
+    for key in [k[1:] for k in keys if isinstance(k, tuple) and k[0] == "next"]:
+        out[("next",) + key] = later[key]
+    out["next", "reward"] = reward[ends] - reward[rows] + episode["next", "reward"][rows]
+    return out
+
+
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
@@ -51,11 +76,20 @@ class DQNAgent:
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
         self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
         self.demos, self.demo_margin, self.demo_weight = None, 0.0, 0.0
+        self.turn_index = 0  # its place in the turn order (env.turns): make_agents sets it
+
+    def own_steps(self, batch: TensorDictBase) -> TensorDictBase:
+        """The agent's transitions of ``batch`` [..., T] (episodes as collected), flat: every step, or
+        with turns (a ``turn`` key) its own turns (:func:`turn_transitions`)."""
+        if "turn" not in batch.keys():
+            return batch.select(*self.keys).reshape(-1)
+        parts = [turn_transitions(e, self.turn_index, self.keys) for e in batch.reshape(-1, batch.shape[-1]).unbind(0)]
+        return torch.cat([p for p in parts if p is not None])
 
     def demonstrate(self, episodes: TensorDictBase, margin: float, weight: float) -> None:
         """Keep the agent's part of teacher episodes (``(name, "demo_alternatives")`` included) in a
         demonstration buffer of its own, never overwritten; :meth:`update` then also learns from it."""
-        steps = episodes.select(*self.keys).reshape(-1)
+        steps = self.own_steps(episodes)
         self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(len(steps)), batch_size=self.cfg.batch_size)
         self.demos.extend(steps)
         self.demo_margin, self.demo_weight = margin, weight
@@ -69,7 +103,7 @@ class DQNAgent:
                conflict_penalty: float | None = None) -> None:
         """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``
         also :meth:`refusals` of it, with ``conflict_penalty`` its :meth:`conflicts`."""
-        steps = batch.select(*self.keys).reshape(-1)
+        steps = self.own_steps(batch)
         rejected = steps.get((self.name, "rejected"), None)
         steps = steps.exclude((self.name, "rejected"))  # a new view: the batch keeps the key
         self.buffer.extend(steps)
@@ -155,4 +189,5 @@ def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
         layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
                   "noop": env.noop}
         agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
+        agents[-1].turn_index = len(agents) - 1
     return agents

@@ -11,6 +11,10 @@ single-agent: one group ``"central"`` that controls every breaker. Per group:
   it alone (every other breaker unchanged) leaves a feasible grid; a redundant action (close a
   closed breaker) changes nothing and is valid. Unmasked mode emits all-True masks.
 
+With ``turns`` the agents take turns, one per step in group order from the first (``turn``, at the
+root: the index of the group whose turn it is): every other group's mask admits only its stay action,
+as execution with turns runs them (:func:`marl_restore.policies.execution.execute`).
+
 At the root: the shared ``reward``, ``done``/``terminated``/``truncated``, and per step
 ``restored_kw`` (served, OpenDSS), ``restored_weighted`` (the objective), ``violation`` (this
 step's joint action broke a constraint), ``violation_count`` (in this episode) and
@@ -48,7 +52,7 @@ from .actions import JointActions
 from .observations import Observer
 
 CENTRAL = "central"
-ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state",
+ROOT_KEYS = ("restored_kw", "restored_weighted", "violation", "violation_count", "breaker_state", "turn",
              "reward", "done", "terminated", "truncated", "next")
 
 
@@ -111,7 +115,7 @@ class RestorationEnv(EnvBase):
         self.config = config
         self.horizon, self.masked, self.single_agent = config.horizon, config.masked, config.single_agent
         self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
-        self.mask_check, self.opening = config.mask_check, config.opening
+        self.mask_check, self.opening, self.turns = config.mask_check, config.opening, config.turns
         self.sampler, self.episode_index = scenario, 0
         self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (train.collection)
         self.selector = None  # joint action selection run where the env lives (collector workers): see _step
@@ -159,6 +163,8 @@ class RestorationEnv(EnvBase):
             violation_count=Unbounded((1,), dtype=torch.int64),
             breaker_state=Binary(n, dtype=torch.int8),
         )
+        if self.turns:
+            self.observation_spec["turn"] = Categorical(len(self.group_names), (1,), dtype=torch.int64)
         self.action_spec = Composite(
             {k: Composite(action=Categorical(self.n_actions[k])) for k in self.group_names})
         self.reward_spec = Unbounded((1,), dtype=torch.float32)
@@ -178,15 +184,28 @@ class RestorationEnv(EnvBase):
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Per-group bool masks for ``state`` (default: the current state); all True when unmasked
-        (but for opening a closed breaker when ``opening`` is off: that action does not exist then)."""
-        if self.opening and not self.masked:
-            return self.actions.masks(None)
+        (but for opening a closed breaker when ``opening`` is off: that action does not exist then);
+        with ``turns``, a group whose turn it is not may only stay."""
         current = self._current(state)
-        feeder = self._feeder_mask(self.grid.scenario.key, current) if self.masked else np.ones(2 * len(current), bool)
-        if not self.opening:
-            feeder = feeder.copy()  # the cached mask stays as solved
-            feeder[1::2] &= ~np.asarray(current, dtype=bool)
-        return self.actions.masks(feeder)
+        if self.opening and not self.masked:
+            masks = self.actions.masks(None)
+        else:
+            feeder = self._feeder_mask(self.grid.scenario.key, current) if self.masked else np.ones(2 * len(current), bool)
+            if not self.opening:
+                feeder = feeder.copy()  # the cached mask stays as solved
+                feeder[1::2] &= ~np.asarray(current, dtype=bool)
+            masks = self.actions.masks(feeder)
+        if self.turns:
+            for g in self.group_names:
+                if g != self.acting_group:
+                    masks[g] = torch.zeros_like(masks[g])
+                    masks[g][self.actions.stay(g, current)] = True
+        return masks
+
+    @property
+    def acting_group(self) -> str | None:
+        """With ``turns``, the group whose turn the next step is; else None (every group acts)."""
+        return self.group_names[self._t % len(self.group_names)] if self.turns else None
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.
@@ -252,6 +271,8 @@ class RestorationEnv(EnvBase):
             violation_count=torch.tensor([self._violations]),
             breaker_state=state,
         )
+        if self.turns:
+            out["turn"] = torch.tensor([self._t % len(self.group_names)])
         return TensorDict._new_unsafe(out, batch_size=(), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
@@ -281,7 +302,12 @@ class RestorationEnv(EnvBase):
             chosen = self.selector(tensordict.copy())
             for key in self.selector.out_keys:  # the actions, repair_rounds and (train.conflicts) the rejected
                 tensordict.get(key).copy_(chosen.get(key))
-        nxt = self.joint_next_state(tensordict)
+        if self.turns:  # only the acting group's action counts; the others stay whatever they sent
+            acting = self.acting_group
+            nxt = self.joint_next_state({g: int(tensordict.get((g, "action"))) if g == acting else
+                                         self.actions.stay(g, self._state) for g in self.group_names})
+        else:
+            nxt = self.joint_next_state(tensordict)
         result = self.grid.evaluate(nxt)
         violation = not result.feasible
         if violation:  # roll back: the state and its result stay

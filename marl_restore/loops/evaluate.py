@@ -78,6 +78,9 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if cfg.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
+    if trained.env.turns and not cfg.turns:  # trained taking turns: executed so (execute), and recorded so
+        log.info("policy: %s was trained with env.turns=true; its agents take turns", source)
+        cfg.turns = True
     fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill == "greedy_local_budget")
     return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill, turns=cfg.turns), run_id
 

@@ -57,6 +57,7 @@ def test_check_env_specs(single_agent, masked):
     env = RestorationEnv("ieee13", single_agent=single_agent, masked=masked, seed=0)
     check_env_specs(env)
     check_env_specs(RestorationEnv(env.grid, single_agent=single_agent, masked=masked, noop=True, seed=1))
+    check_env_specs(RestorationEnv(env.grid, single_agent=single_agent, masked=masked, turns=True, seed=2))
 
 
 def test_groups_keys_and_sizes(envs):

@@ -13,14 +13,22 @@ env:
   single_agent: false
   observation: local
 train:
-  episodes: 800           # 26 min on 2 shared cores (1.8-4 s per episode: a fresh IEEE8500 power flow per new state)
+  episodes: 800           # 9-12 min of train_seconds beside one or two other jobs (26 min in an earlier session)
   eps_decay: 0.006
   eval_every: 50
   updates_per_episode: 5
-  demonstrations: 150     # the look-ahead greedy's episodes on teacher-split scenarios (6 min: 2.5 s each)
+  demonstrations: 150     # the look-ahead greedy's episodes on teacher-split scenarios (2.5 min: 1 s each)
   demo_margin: 0.1
+  # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
+  # task=evaluate turns=true fill=greedy_local_budget runs it (as ieee123_scenarios)
+  check_execution: turns_budget
+  best_by: most_restored
+  validation_scenarios: 20
 agent:
   batch_size: 128
   batched: true           # ten agents' updates in one stacked call
-# Seed 0 on 30 test scenarios: 19.8 % mean gap to the per-scenario MILP answer (60 s, mostly bounded),
-# 46 % of steps refused; greedy 3.15 %, greedy_local 32.8 %, the fixed-case ieee8500_masked policy 27.4 %.
+# 30 test scenarios, evaluated turns=true fill=greedy_local_budget, mean gap to the per-scenario MILP
+# answer (60 s, 23 of 30 bounded): this file, seeds 0 / 1: 10.74 / 10.50 %; without the three check
+# keys (default checks) 10.70 / 17.21 / 15.78 % (seeds 0-2; joint steps alone 17.56 / 21.39 / 18.85 %);
+# greedy 3.30 %, greedy_local 32.9 % (README, docs/scenarios.md). An earlier session's seed 0: 19.8 %
+# with joint steps; the fixed-case ieee8500_masked policy 27.4 %.

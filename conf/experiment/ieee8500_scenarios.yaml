@@ -28,7 +28,7 @@ agent:
   batch_size: 128
   batched: true           # ten agents' updates in one stacked call
 # 30 test scenarios, evaluated turns=true fill=greedy_local_budget, mean gap to the per-scenario MILP
-# answer (60 s, 23 of 30 bounded): this file, seeds 0 / 1: 10.74 / 10.50 %; without the three check
+# answer (60 s, 23 of 30 bounded): this file, seeds 0 / 1 / 2: 10.74 / 10.50 / 14.06 %; without the three check
 # keys (default checks) 10.70 / 17.21 / 15.78 % (seeds 0-2; joint steps alone 17.56 / 21.39 / 18.85 %);
 # greedy 3.30 %, greedy_local 32.9 % (README, docs/scenarios.md). An earlier session's seed 0: 19.8 %
 # with joint steps; the fixed-case ieee8500_masked policy 27.4 %.

@@ -42,11 +42,10 @@ def turn_transitions(episode: TensorDictBase, index: int, keys: list) -> TensorD
             ends.append(e)
     if not rows:
         return None
-    out = episode[rows].select(*keys)
+    later = [k for k in keys if isinstance(k, tuple) and k[0] == "next"]
+    out = episode[rows].select(*(k for k in keys if k not in later))
+    out["next"] = episode[ends]["next"].select(*(k[1:] for k in later))
     reward = episode["next", "reward"].cumsum(0)
-    later = episode[ends]["next"]
-    for key in [k[1:] for k in keys if isinstance(k, tuple) and k[0] == "next"]:
-        out[("next",) + key] = later[key]
     out["next", "reward"] = reward[ends] - reward[rows] + episode["next", "reward"][rows]
     return out
 
@@ -54,7 +53,8 @@ def turn_transitions(episode: TensorDictBase, index: int, keys: list) -> TensorD
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
-    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig, layout: dict | None = None):
+    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig, layout: dict | None = None,
+                 turn_index: int = 0):
         self.name, self.cfg = name, cfg
         self.obs_key, self.mask_key = (name, "observation"), (name, "action_mask")
         self.action_key, self.value_key = (name, "action"), (name, "action_value")
@@ -76,7 +76,7 @@ class DQNAgent:
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
         self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
         self.demos, self.demo_margin, self.demo_weight = None, 0.0, 0.0
-        self.turn_index = 0  # its place in the turn order (env.turns): make_agents sets it
+        self.turn_index = turn_index  # its place in the turn order (env.turns)
 
     def own_steps(self, batch: TensorDictBase) -> TensorDictBase:
         """The agent's transitions of ``batch`` [..., T] (episodes as collected), flat: every step, or
@@ -183,11 +183,10 @@ class DQNAgent:
 
 def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     agents = []
-    for group in env.group_names:
+    for index, group in enumerate(env.group_names):
         obs_spec = env.observation_spec[group, "observation"]
         action_spec = env.full_action_spec[group, "action"]
         layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
                   "noop": env.noop}
-        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
-        agents[-1].turn_index = len(agents) - 1
+        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout, index))
     return agents

@@ -196,8 +196,9 @@ class RestorationEnv(EnvBase):
                 feeder[1::2] &= ~np.asarray(current, dtype=bool)
             masks = self.actions.masks(feeder)
         if self.turns:
+            acting = self.acting_group
             for g in self.group_names:
-                if g != self.acting_group:
+                if g != acting:
                     masks[g] = torch.zeros_like(masks[g])
                     masks[g][self.actions.stay(g, current)] = True
         return masks
@@ -272,7 +273,7 @@ class RestorationEnv(EnvBase):
             breaker_state=state,
         )
         if self.turns:
-            out["turn"] = torch.tensor([self._t % len(self.group_names)])
+            out["turn"] = torch.tensor([self.group_names.index(self.acting_group)])
         return TensorDict._new_unsafe(out, batch_size=(), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:

@@ -58,6 +58,14 @@ def series_elements(dss):
             yield name.lower(), buses, any(dss.CktElement.IsOpen(t + 1, 0) for t in range(len(buses)))
 
 
+SECONDARY_COPPER_SLACK = 0.05  # theta of the service transformers' secondary copper bound
+
+
+def _phase_to_ground(pair) -> bool:
+    """A single-phase winding's two conductors: one phase node (1-3) and ground (node 0)."""
+    return sorted(pair) in ([0, 1], [0, 2], [0, 3])
+
+
 class Circuit(Topology):
     """One OpenDSS context holding a restoration case (contexts cannot be pickled or shared)."""
 
@@ -456,9 +464,12 @@ class Circuit(Topology):
                 except np.linalg.LinAlgError:
                     pass
             kv = self._kv_base(terms[1]) if len(terms) > 1 else 0.0
+            conductors, near = len(nodes) // max(len(terms), 1), None
+            if name.startswith("transformer.") and (t := self._service_transformer(name)):
+                r_min, near, conductors, kv = self._transformer_loss_terms(t)[0], terms[0], 1, t["base"][0]
             for other in terms[1:]:
                 graph.add_edge(terms[0], other, key=name, r_min=r_min, x_min=x_min, kv=kv,
-                               conductors=len(nodes) // max(len(terms), 1))
+                               conductors=conductors, near=near)
         sources = {d.bus.split(".")[0].lower() for d in spec.ders}
         for cls in ("Vsource", "Generator", "PVsystem", "Storage"):
             for name in getattr(dss, f"{cls}s").AllNames():
@@ -468,6 +479,71 @@ class Circuit(Topology):
                 if dss.CktElement.Enabled():
                     sources.add(dss.CktElement.BusNames()[0].split(".")[0].lower())
         return graph, {n: self._load_bus[n] for n in self.load_names}, sources
+
+    def _service_transformer(self, element: str) -> dict | None:
+        """What the loss bound reads of a single-phase transformer whose windings each run from one
+        phase node to ground, its windings 2.. on one bus (a service transformer, split-phase or not);
+        None for any other. OpenDSS's model (Transformer.pas): a star of winding resistances, the core
+        branch (%noloadloss, %imag of kVA at rated voltage) on winding 2's terminal. Leaves the element
+        active."""
+        dss = self.dss
+        dss.Circuit.SetActiveElement(element)
+        nodes, buses = list(dss.CktElement.NodeOrder()), [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
+        n = len(buses)
+        if (not dss.CktElement.Enabled() or dss.CktElement.NumPhases() != 1 or n < 2 or len(nodes) != 2 * n or len(set(buses[1:])) != 1
+                or not all(_phase_to_ground(nodes[2 * k:2 * k + 2]) for k in range(n))):
+            return None
+        nll, imag = (float(dss.Properties.Value(k)) for k in ("%noloadloss", "%imag"))
+        dss.Transformers.Name(element.split(".", 1)[1])
+        ohms, kv = [], []
+        for w in range(1, n + 1):
+            dss.Transformers.Wdg(w)
+            kv.append(dss.Transformers.kV() * dss.Transformers.Tap())
+            kva = dss.Transformers.kVA()
+            ohms.append(dss.Transformers.R() / 100.0 * kv[-1] ** 2 * 1000.0 / kva if kva > 0 else 0.0)
+            if w == 1:
+                kva1 = kva
+        dss.Circuit.SetActiveElement(element)
+        if min(kv) <= 0 or kva1 <= 0:
+            return None
+        return {"buses": buses, "ohms": ohms, "kv": kv, "kva": kva1, "nll": nll, "imag": imag,
+                "base": [self._kv_base(buses[0]), self._kv_base(buses[1])]}
+
+    def _transformer_loss_terms(self, t: dict) -> tuple[float, float]:
+        """(R in ohms referred to winding 1, kW) with copper loss >= R (F / (v_max kV_base1))^2 - kW for
+        the kW F its windings 2.. pass on (docs/optimum.md, "Loss bound"). Winding 1 carries F and more
+        (R1); windings 2.. carry currents whose sum is >= F / (v_max kV_base2), less winding 2's core
+        current eps, so their copper is >= Rh (F / (v_max kV_base2) - eps)^2, Rh their parallel
+        resistance, >= (1 - theta) Rh (F / ...)^2 - (1 / theta - 1) Rh eps^2."""
+        v_max = self.spec.limits.voltage_pu[1]
+        r1, rest = t["ohms"][0], t["ohms"][1:]
+        rh = 1.0 / sum(1.0 / r for r in rest) if all(r > 0 for r in rest) else 0.0
+        base1, base2 = t["base"]
+        eps = math.hypot(t["nll"], t["imag"]) / 100.0 * t["kva"] / t["kv"][1] * v_max * base2 / t["kv"][1]  # A
+        theta = SECONDARY_COPPER_SLACK
+        return r1 + (1.0 - theta) * rh * (base1 / base2) ** 2, (1.0 / theta - 1.0) * rh * eps ** 2 / 1000.0
+
+    def section_core_losses(self) -> np.ndarray:
+        """Per section (rows) what its service transformers draw at least while energized, beyond the
+        copper bound: core kW less the copper bound's constant, and magnetizing kvar (columns). The
+        core branch on winding 2 draws %noloadloss / %imag of kVA at rated voltage, with the square of
+        its voltage, at least ``v_min`` of the bus's base in any accepted state."""
+        v_min = self.spec.limits.voltage_pu[0]
+        out = np.zeros((self.n_sections, 2))
+        never = {e.lower() for e in self.spec.outage}
+        for tname in self.dss.Transformers.AllNames():
+            element = f"transformer.{tname.lower()}"
+            if element in never:
+                continue
+            t = self._service_transformer(element)
+            if t is None:
+                continue
+            section = self.section_of.get(t["buses"][1], -1)
+            if section < 0:
+                continue
+            factor = t["kva"] * (v_min * t["base"][1] / t["kv"][1]) ** 2 / 100.0
+            out[section] += (t["nll"] * factor - self._transformer_loss_terms(t)[1], t["imag"] * factor)
+        return out
 
     def _kv_base(self, bus: str) -> float:
         self.dss.Circuit.SetActiveBus(bus)

@@ -12,10 +12,12 @@ from marl_restore.policies import greedy_plan
 
 
 def loss_bound(grid, net, state) -> float:
-    """psi(state): sum over loss groups of r_g x (kW its downstream energized loads draw)^2."""
-    on = np.isin(grid.load_section, list(grid.energized_sections(state)))
+    """psi(state): sum over loss groups of r_g x (kW its downstream energized loads draw)^2, plus the
+    energized sections' transformer no-load kW."""
+    energized = list(grid.energized_sections(state))
+    on = np.isin(grid.load_section, energized)
     kw = grid.load_rated_kw * on
-    total = 0.0
+    total = float(net.core_loss[energized, 0].sum())
     for groups in net.losses:
         cum = np.concatenate([[0.0], np.cumsum(kw[groups.order])])
         flow = cum[groups.end] - cum[groups.start]
@@ -88,3 +90,26 @@ def test_reference_phase_disc_holds_every_feasible_state(coupling):
                 closest = max(closest, s_phase.max() / radius[ref])
     grid.set_scenario(Scenario())
     assert closest > 0.9, closest
+
+
+def test_transformer_losses_in_the_bound_hold_on_ieee8500():
+    """IEEE8500's service transformers (no-load kW at v_min, winding 1's copper) take the bound from
+    about a third of the engine's losses to about two thirds, and never above them: greedy answers and
+    random feasible states of the base case and two test scenarios."""
+    grid = RestorationGrid("ieee8500", coupling="networked")
+    sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
+    net = read_network(grid)
+    assert net.core_loss[:, 0].sum() > 20.0 and net.core_loss[:, 1].sum() > 50.0  # 549 service units, 0.2 % / 0.5 % of kVA
+    checked, bound_total, loss_total = 0, 0.0, 0.0
+    for index in (None, 0, 1):
+        grid.set_scenario(Scenario() if index is None else draw_scenario(grid, sampler, index))
+        greedy = np.array(greedy_plan(grid)["state"])
+        rng = np.random.default_rng(index or 0)  # random states rarely fit IEEE8500: parts of the greedy's
+        parts = [tuple(int(v) for v in greedy * (rng.random(len(greedy)) < keep)) for keep in (0.3, 0.6, 0.9)]
+        for state in [s for s in [tuple(greedy), *parts] if grid.is_feasible(s)]:
+            result = grid.evaluate(state)
+            bound = loss_bound(grid, net, state)
+            assert bound <= result.losses_kw + 1e-9, (index, state, bound, result.losses_kw)
+            checked, bound_total, loss_total = checked + 1, bound_total + bound, loss_total + result.losses_kw
+    grid.set_scenario(Scenario())
+    assert checked >= 8 and bound_total > 0.6 * loss_total, (checked, bound_total, loss_total)

@@ -181,8 +181,8 @@ class IslandModel:
             for s, c in self.e.items():
                 h.changeCoeff(row, c, -float(demand[s, phase - 1]))
             h.changeRowBounds(row, float(sum(demand[s, phase - 1] for s in isl.core)), INF)
-        for kind, row in self.total.items():
-            demand = (data.demand_p if kind == "p" else data.demand_q).sum(axis=1)
+        for (kind, row), core in zip(self.total.items(), self.net.core_loss.T):
+            demand = (data.demand_p if kind == "p" else data.demand_q).sum(axis=1) + core
             for s, c in self.e.items():
                 h.changeCoeff(row, c, -float(demand[s]))
             h.changeRowBounds(row, float(sum(demand[s] for s in isl.core)), INF)

@@ -84,6 +84,7 @@ class Network:
     island_of: dict[int, int]  # section -> island
     split: np.ndarray  # (n_sections, 3) share of a section's demand on each phase (rows sum to 1 or 0)
     shunt_kvar: np.ndarray  # (n_sections, 3) shunt injection at nominal voltage
+    core_loss: np.ndarray  # (n_sections, 2) transformer no-load kW and magnetizing kvar, at least
     losses: list[LossGroups] = field(default_factory=list)  # per island
 
     def refresh(self) -> None:
@@ -182,9 +183,10 @@ def read_network(grid: RestorationGrid) -> Network:
     island_of = {s: k for k, isl in enumerate(islands) for s in [*isl.core, *isl.sections]}
     split = _phase_split(grid)
     shunt = grid.section_shunt_kvar()
+    core = grid.section_core_losses()
     losses = _loss_groups(grid, islands)
     grid.reset()
-    return Network(grid, islands, island_of, split, shunt, losses)
+    return Network(grid, islands, island_of, split, shunt, core, losses)
 
 
 def _loss_groups(grid: RestorationGrid, islands: list[Island]) -> list[LossGroups]:
@@ -231,6 +233,8 @@ def _loss_groups(grid: RestorationGrid, islands: list[Island]) -> list[LossGroup
             if u not in pre or v not in pre:
                 continue
             child = v if pre[v] > pre[u] else u  # a bridge is an edge of every depth-first tree
+            if data.get("near") == child:  # a transformer's bound needs winding 1 on the source side
+                continue
             (start, s0), (end, s1) = enter[child], leave[child]
             if s1 > s0 or end <= start:  # a source downstream, or no load: no bound from this line
                 continue

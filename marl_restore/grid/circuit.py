@@ -490,8 +490,8 @@ class Circuit(Topology):
         dss.Circuit.SetActiveElement(element)
         nodes, buses = list(dss.CktElement.NodeOrder()), [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
         n = len(buses)
-        if (not dss.CktElement.Enabled() or dss.CktElement.NumPhases() != 1 or n < 2 or len(nodes) != 2 * n or len(set(buses[1:])) != 1
-                or not all(_phase_to_ground(nodes[2 * k:2 * k + 2]) for k in range(n))):
+        if (not dss.CktElement.Enabled() or dss.CktElement.NumPhases() != 1 or n < 2 or len(nodes) != 2 * n
+                or len(set(buses[1:])) != 1 or not all(_phase_to_ground(nodes[2 * k:2 * k + 2]) for k in range(n))):
             return None
         nll, imag = (float(dss.Properties.Value(k)) for k in ("%noloadloss", "%imag"))
         dss.Transformers.Name(element.split(".", 1)[1])
@@ -503,11 +503,11 @@ class Circuit(Topology):
             ohms.append(dss.Transformers.R() / 100.0 * kv[-1] ** 2 * 1000.0 / kva if kva > 0 else 0.0)
             if w == 1:
                 kva1 = kva
+        base = [self._kv_base(buses[0]), self._kv_base(buses[1])]
         dss.Circuit.SetActiveElement(element)
-        if min(kv) <= 0 or kva1 <= 0:
+        if min(kv) <= 0 or kva1 <= 0 or min(base) <= 0:  # a bus without a voltage base: no band to read
             return None
-        return {"buses": buses, "ohms": ohms, "kv": kv, "kva": kva1, "nll": nll, "imag": imag,
-                "base": [self._kv_base(buses[0]), self._kv_base(buses[1])]}
+        return {"buses": buses, "ohms": ohms, "kv": kv, "kva": kva1, "nll": nll, "imag": imag, "base": base}
 
     def _transformer_loss_terms(self, t: dict) -> tuple[float, float]:
         """(R in ohms referred to winding 1, kW) with copper loss >= R (F / (v_max kV_base1))^2 - kW for

@@ -495,19 +495,18 @@ class Circuit(Topology):
             return None
         nll, imag = (float(dss.Properties.Value(k)) for k in ("%noloadloss", "%imag"))
         dss.Transformers.Name(element.split(".", 1)[1])
-        ohms, kv = [], []
+        kv, kva, pct_r = [], [], []
         for w in range(1, n + 1):
             dss.Transformers.Wdg(w)
             kv.append(dss.Transformers.kV() * dss.Transformers.Tap())
-            kva = dss.Transformers.kVA()
-            ohms.append(dss.Transformers.R() / 100.0 * kv[-1] ** 2 * 1000.0 / kva if kva > 0 else 0.0)
-            if w == 1:
-                kva1 = kva
+            kva.append(dss.Transformers.kVA())
+            pct_r.append(dss.Transformers.R())
         base = [self._kv_base(buses[0]), self._kv_base(buses[1])]
         dss.Circuit.SetActiveElement(element)
-        if min(kv) <= 0 or kva1 <= 0 or min(base) <= 0:  # a bus without a voltage base: no band to read
+        if min(kv) <= 0 or min(kva) <= 0 or min(base) <= 0:  # a bus without a voltage base: no band to read
             return None
-        return {"buses": buses, "ohms": ohms, "kv": kv, "kva": kva1, "nll": nll, "imag": imag, "base": base}
+        ohms = [r / 100.0 * v * v * 1000.0 / a for r, v, a in zip(pct_r, kv, kva)]
+        return {"buses": buses, "ohms": ohms, "kv": kv, "kva": kva[0], "nll": nll, "imag": imag, "base": base}
 
     def _transformer_loss_terms(self, t: dict) -> tuple[float, float]:
         """(R in ohms referred to winding 1, kW) with copper loss >= R (F / (v_max kV_base1))^2 - kW for

@@ -93,9 +93,9 @@ def test_reference_phase_disc_holds_every_feasible_state(coupling):
 
 
 def test_transformer_losses_in_the_bound_hold_on_ieee8500():
-    """IEEE8500's service transformers (no-load kW at v_min, winding 1's copper) take the bound from
-    about a third of the engine's losses to about two thirds, and never above them: greedy answers and
-    random feasible states of the base case and two test scenarios."""
+    """IEEE8500's service transformers (core kW at v_min, winding copper) take the bound from about a
+    third of the engine's losses to about two thirds, and never above them: greedy answers and feasible
+    parts of them, in the base case and two test scenarios."""
     grid = RestorationGrid("ieee8500", coupling="networked")
     sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
     net = read_network(grid)

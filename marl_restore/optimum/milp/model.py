@@ -181,7 +181,8 @@ class IslandModel:
             for s, c in self.e.items():
                 h.changeCoeff(row, c, -float(demand[s, phase - 1]))
             h.changeRowBounds(row, float(sum(demand[s, phase - 1] for s in isl.core)), INF)
-        for (kind, row), core in zip(self.total.items(), self.net.core_loss.T):
+        for kind, row in self.total.items():  # plus the transformers' core kW / kvar (network.py)
+            core = self.net.core_loss[:, 0 if kind == "p" else 1]
             demand = (data.demand_p if kind == "p" else data.demand_q).sum(axis=1) + core
             for s, c in self.e.items():
                 h.changeCoeff(row, c, -float(demand[s]))

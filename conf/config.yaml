@@ -19,6 +19,7 @@ policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, gre
 fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
                      #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
                      #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
+                     #   greedy_local_priority = the same screen on ordinary load only (priority load is asked for)
 turns: false         # task=evaluate, a learned policy: true = its agents take turns from the first step too
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
@@ -46,6 +47,7 @@ train:
   keep_best: true      # execute the best-checked policy (no violation by construction), not the last
   best_by: fewest_refused   # fewest refused actions, then most restored | most_restored: the other way round
   check_execution: joint    # scenario=random: validation checks as joint steps | turns_budget: as task=evaluate turns=true fill=greedy_local_budget
+                            #   | turns_priority: the same with fill=greedy_local_priority
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
   resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)

@@ -130,7 +130,7 @@ class TrainConfig:
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
     best_by: str = choice("fewest_refused", "most_restored")  # keep_best's order of the two check figures
-    check_execution: str = choice("joint", "turns_budget")  # how the validation checks execute the policy
+    check_execution: str = choice("joint", "turns_budget", "turns_priority")  # how the validation checks execute the policy
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
     resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint
@@ -208,7 +208,7 @@ class Config:
     experiment_name: str = MISSING
     plan: Optional[str] = MISSING
     policy: Optional[str] = MISSING
-    fill: str = choice("none", "greedy_local", "greedy_local_budget")  # task=evaluate, a learned policy: the turn-taking completion
+    fill: str = choice("none", "greedy_local", "greedy_local_budget", "greedy_local_priority")  # task=evaluate, a learned policy: the turn-taking completion
     turns: bool = MISSING  # task=evaluate, a learned policy: its agents take turns from the first step
     feeder: FeederConfig = MISSING
     feeders: FeedersConfig = MISSING
@@ -225,9 +225,9 @@ class Config:
     map: MapConfig = MISSING
 
     def check(self) -> str | None:
-        if self.train.check_execution == "turns_budget" and self.env.observation != "local":
-            return (f"train.check_execution: turns_budget runs the local greedy completion, which needs "
-                    f"env.observation=local (got {self.env.observation})")
+        if self.train.check_execution != "joint" and self.env.observation != "local":
+            return (f"train.check_execution: {self.train.check_execution} runs the local greedy completion, which "
+                    f"needs env.observation=local (got {self.env.observation})")
 
 
 def validate(node: Any, path: str = "") -> None:

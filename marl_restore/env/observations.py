@@ -29,7 +29,7 @@ class Observer:
         self.grid, self.actions, self.kind = grid, actions, kind
         self.group_ders = group_ders
         self._der_kw = {g: max(float(grid.base_der_kw[d].sum()), 1e-9) for g, d in group_ders.items()}
-        self._weight_scale = max(float(grid.base_load_weight.max()), 1.0)
+        self.weight_scale = max(float(grid.base_load_weight.max()), 1.0)  # weights are observed over it
         self.refresh()
 
     def size(self, group: str) -> int:
@@ -50,7 +50,7 @@ class Observer:
         kw = np.bincount(g.load_breaker[own], weights=g.load_rated_kw[own], minlength=n)
         weighted = np.bincount(g.load_breaker[own], weights=(g.load_rated_kw * g.load_weight)[own], minlength=n)
         self._demand = kw
-        self._weight = np.divide(weighted, kw, out=np.zeros(n), where=kw > 0) / self._weight_scale
+        self._weight = np.divide(weighted, kw, out=np.zeros(n), where=kw > 0) / self.weight_scale
         self._out = np.isin(np.arange(n), list(g.forbidden)).astype(float)
         self._available = g.der_kw_cap / np.maximum(g.base_der_kw, 1e-9)
 

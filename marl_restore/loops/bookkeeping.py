@@ -182,8 +182,9 @@ class RunBook:
         the env's active scenario is put back."""
         grid, active = self.env.grid, self.env.grid.scenario
         shares, rejected = [], 0
-        turns = self.cfg.train.check_execution == "turns_budget"
-        fill = screened(self.env, GreedyLocal(self.env), True) if turns else None
+        turns = self.cfg.train.check_execution != "joint"
+        priority = self.cfg.train.check_execution == "turns_priority"
+        fill = screened(self.env, GreedyLocal(self.env), True, priority) if turns else None
         for scenario in self.validation:
             grid.set_scenario(scenario)
             result = execute(self.env, LearnedPolicy(self.agents), fresh=False, fill=fill, turns=turns)

@@ -81,7 +81,8 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if trained.env.turns and not cfg.turns:  # trained taking turns: executed so (execute), and recorded so
         log.info("policy: %s was trained with env.turns=true; its agents take turns", source)
         cfg.turns = True
-    fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill == "greedy_local_budget")
+    fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill != "greedy_local",
+                                                    priority=cfg.fill == "greedy_local_priority")
     return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill, turns=cfg.turns), run_id
 
 

@@ -13,6 +13,13 @@ A close whose energized demand x (1 + ``margin``) exceeds ``(1 - f) x`` that bou
 (``margin``: losses and voltage-dependent loads). The screen is on total kW only; the per-phase limits
 and the voltage band are left to the execution check. Everything it reads is in the agent's ``local``
 observation and its microgrid's fixed layout.
+
+With ``priority`` (``fill=greedy_local_priority``) the screen holds back ordinary load only: a close
+whose energized load weighs more than the base weight 1 on average (a critical section, or a priority
+drawn by the scenario) is asked for even when the bound says it will not fit. The bound is a lower
+bound, and an agent that has energized nothing itself can vouch for little beyond its own DERs, so
+the plain screen keeps a small microgrid's critical section dark while the large ones fill the shared
+budget with ordinary load; asking costs at worst one refused check.
 """
 
 from __future__ import annotations
@@ -28,10 +35,11 @@ RISE = 0.003  # the smallest rise of the output fraction an estimate is taken fr
 class LocalBudget:
     """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
 
-    def __init__(self, env, choose: Choose, margin: float = MARGIN):
+    def __init__(self, env, choose: Choose, margin: float = MARGIN, priority: bool = False):
         if env.observer.kind != "local":
             raise ValueError("local_budget reads the local observation: build the env with env.observation=local")
-        self.env, self.choose, self.margin = env, choose, margin
+        self.env, self.choose, self.margin, self.priority = env, choose, margin, priority
+        self.base_weight = 1.0 / env.observer.weight_scale  # an ordinary load's weight, as observed
         grid = env.grid
         self.rating = {g: grid.base_der_kw[d] / max(float(grid.base_der_kw[d].sum()), 1e-9)
                        for g, d in env.observer.group_ders.items()}  # per own DER, over the group's rating
@@ -53,16 +61,17 @@ class LocalBudget:
         loading = float(observation[4 * n + m:4 * n + 2 * m].max()) if m else 1.0
         return n, status, demand, available, loading
 
-    def _energizes(self, group: str, status, demand, i: int) -> float:
-        """Demand a close of own breaker ``i`` energizes: 0 behind an open own breaker, else its section
-        and what hangs on it through closed own breakers."""
+    def _energizes(self, group: str, status, demand, i: int, weight=None) -> float:
+        """Demand a close of own breaker ``i`` energizes (with ``weight``, the observed section weights:
+        that demand times its weight): 0 behind an open own breaker, else its section and what hangs on
+        it through closed own breakers."""
         parent = self.parent[group][i]
         if parent >= 0 and not status[parent]:
             return 0.0
         total, stack = 0.0, [i]
         while stack:
             j = stack.pop()
-            total += demand[j]
+            total += demand[j] * (1.0 if weight is None else weight[j])
             stack += [c for c in self.children[group][j] if status[c]]
         return total
 
@@ -85,11 +94,20 @@ class LocalBudget:
         n, status, demand, _, loading = self._read(group, observation)
         spare = self.spare(group, observation)
         kw = {i: self._energizes(group, status, demand, i) for i in range(n) if not status[i]}
-        over = {2 * i for i, k in kw.items() if k * (1 + self.margin) > spare}
+        over = {2 * i for i, k in kw.items() if k * (1 + self.margin) > spare and not self._priority(group, observation, status, i, k)}
         action = self.choose(group, observation, banned | over)
         i = action // 2
         self.asked[group] = (loading, kw.get(i, 0.0) if action % 2 == 0 and i < n else 0.0)
         return action
+
+    def _priority(self, group: str, observation: torch.Tensor, status, i: int, kw: float) -> bool:
+        """With ``priority``: whether the load a close of own breaker ``i`` energizes weighs more than
+        an ordinary load's on average."""
+        if not self.priority or kw <= 0:
+            return False
+        n = len(status)
+        demand, weight = observation[2 * n:3 * n].numpy(), observation[3 * n:4 * n].numpy()
+        return self._energizes(group, status, demand, i, weight) / kw > self.base_weight * (1 + 1e-6)
 
     def observe(self, group: str, observation: torch.Tensor) -> None:
         """After this agent's own executed close, alone in its step: learn the island's available kW."""
@@ -99,8 +117,9 @@ class LocalBudget:
             self.estimate[group] = max(self.estimate.get(group, 0.0), kw / (loading - before))
 
 
-def screened(env, choose: Choose | None, on: bool) -> Choose | None:
-    """``choose`` behind the screen when ``on`` (``None`` stays ``None``)."""
-    return LocalBudget(env, choose) if on and choose is not None else choose
+def screened(env, choose: Choose | None, on: bool, priority: bool = False) -> Choose | None:
+    """``choose`` behind the screen when ``on`` (``None`` stays ``None``); ``priority``: the screen
+    holds back ordinary load only."""
+    return LocalBudget(env, choose, priority=priority) if on and choose is not None else choose
 
 

@@ -1,7 +1,8 @@
-"""The local budget screen (fill=greedy_local_budget) on real IEEE123 power flows."""
+"""The local budget screen (fill=greedy_local_budget, and fill=greedy_local_priority) on real IEEE123 power flows."""
 
 import random
 
+import numpy as np
 import torch
 
 from marl_restore.env import RestorationEnv
@@ -73,3 +74,40 @@ def test_budget_fill_asks_less_in_vain_and_stays_safe():
             if name == "screened":
                 assert result["restored_weighted"] > 0
     assert refused["screened"] < refused["plain"]
+
+
+def test_priority_screen_holds_back_ordinary_load_only():
+    """On random feasible states, the priority screen holds back what the plain one does except closes
+    whose energized load weighs more than an ordinary load; some such closes are held back by the
+    plain screen and asked for by this one, and none of ordinary load."""
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget")
+    grid, rng = env.grid, random.Random(1)
+    held = {}
+    record = lambda name: lambda g, obs, banned: held.__setitem__(name, set(banned)) or env.actions.idle(g, bool(obs[0] == 1))  # noqa: E731
+    plain, priority = LocalBudget(env, record("plain")), LocalBudget(env, record("priority"), priority=True)
+    released = ordinary = 0
+    for index in range(6):
+        grid.set_scenario(draw_scenario(grid, SCENARIOS, index))
+        env.observer.refresh()
+        state = list(grid.post_outage_state)
+        for _ in range(10):
+            result = grid.evaluate(tuple(state))
+            for g in env.group_names:
+                obs = env.observer(g, torch.tensor(state), result)
+                plain(g, obs, set())
+                priority(g, obs, set())
+                assert held["priority"] <= held["plain"]
+                for action in held["plain"] - held["priority"]:
+                    b = env.group_breakers[g][action // 2]
+                    new = grid.energized_sections(state[:b] + [1] + state[b + 1:]) - grid.energized_sections(state)
+                    weights = grid.load_weight[np.isin(grid.load_section, list(new))]
+                    released += 1
+                    ordinary += bool(weights.size == 0 or weights.max() <= 1.0)
+            closes = [b for b, s in enumerate(state) if not s and b not in grid.forbidden]
+            rng.shuffle(closes)
+            nxt = next((b for b in closes if grid.is_feasible(state[:b] + [1] + state[b + 1:])), None)
+            if nxt is None:
+                break
+            state[nxt] = 1
+    grid.set_scenario(draw_scenario(grid, SCENARIOS, 0))
+    assert released > 0 and ordinary == 0

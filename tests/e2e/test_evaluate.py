@@ -55,13 +55,13 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
 
 
 def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
-    """fill=greedy_local (and its budget-screened variant) on the same scenarios: never less restored
+    """fill=greedy_local (and its budget-screened variants) on the same scenarios: never less restored
     than without (it only adds closes that pass the check), 0 violations; refused for a baseline."""
     monkeypatch.chdir(tmp_path)
     overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
-    plain, *fills = (evaluate_task(compose(overrides + extra))
-                     for extra in ([], ["fill=greedy_local"], ["fill=greedy_local_budget"]))
-    for filled, name in zip(fills, ("greedy_local", "greedy_local_budget")):
+    names = ("greedy_local", "greedy_local_budget", "greedy_local_priority")
+    plain, *fills = (evaluate_task(compose(overrides + extra)) for extra in ([], *([f"fill={n}"] for n in names)))
+    for filled, name in zip(fills, names):
         assert filled["fill"] == name and filled["violations"] == 0
         for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
             assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
@@ -267,5 +267,6 @@ def test_checks_can_execute_the_policy_as_task_evaluate_turns_and_budget_does(tm
                            for key in ("train/return", "check/policy_share")}
     assert histories["joint"]["train/return"] == histories["turns_budget"]["train/return"]
     assert histories["joint"]["check/policy_share"] != histories["turns_budget"]["check/policy_share"]
-    with pytest.raises(ConfigError, match="train.check_execution: turns_budget .* env.observation=local"):
-        compose(["+experiment=ieee13_masked", "train.check_execution=turns_budget"])
+    for mode in ("turns_budget", "turns_priority"):
+        with pytest.raises(ConfigError, match=f"train.check_execution: {mode} .* env.observation=local"):
+            compose(["+experiment=ieee13_masked", f"train.check_execution={mode}"])

@@ -27,6 +27,8 @@ train:
   # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
   # task=evaluate turns=true fill=greedy_local_budget runs it (seeds 0-2: 5.57 / 7.78 / 8.18 % there,
   # against 5.57 / 7.53 / 18.33 % with the default joint-step checks, fewest refused first, 5 scenarios)
+  # Evaluated turns=true fill=greedy_local_priority (the screen on ordinary load only): 4.57 / 6.77 / 6.41 %,
+  # refused 7.3-9.5 %. Retrained with check_execution=turns_priority: 6.19 / 6.62 / 6.28 %, not adopted.
   check_execution: turns_budget
   best_by: most_restored
   validation_scenarios: 20

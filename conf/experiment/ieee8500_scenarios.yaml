@@ -20,7 +20,9 @@ train:
   demonstrations: 150     # the look-ahead greedy's episodes on teacher-split scenarios (2.5 min: 1 s each)
   demo_margin: 0.1
   # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
-  # task=evaluate turns=true fill=greedy_local_budget runs it (as ieee123_scenarios)
+  # task=evaluate turns=true fill=greedy_local_budget runs it (as ieee123_scenarios). Evaluated with
+  # fill=greedy_local_priority instead: 7.86 / 7.49 / 9.32 % (refused 20-22 %); retrained with
+  # env.reward=gain agent.gamma=0.7 check_execution=turns_priority: 7.27 / 9.34 / 9.15 %, not adopted.
   check_execution: turns_budget
   best_by: most_restored
   validation_scenarios: 20

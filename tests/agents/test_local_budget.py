@@ -26,6 +26,19 @@ def stay(env):
     return lambda g, obs, banned: env.actions.idle(g, bool(obs[0] == 1))
 
 
+def feasible_walk(grid, rng, steps):
+    """Feasible breaker states from the post-outage one, each closing one random breaker that fits."""
+    state = list(grid.post_outage_state)
+    for _ in range(steps):
+        yield state
+        closes = [b for b, s in enumerate(state) if not s and b not in grid.forbidden]
+        rng.shuffle(closes)
+        nxt = next((b for b in closes if grid.is_feasible(state[:b] + [1] + state[b + 1:])), None)
+        if nxt is None:
+            return
+        state = state[:nxt] + [1] + state[nxt + 1:]
+
+
 def test_spare_never_exceeds_the_island_spare():
     """On random feasible states of random scenarios, what each agent vouches for is at most what its
     island has spare, and so is every estimate it learned in a fill."""
@@ -36,20 +49,13 @@ def test_spare_never_exceeds_the_island_spare():
         grid.set_scenario(draw_scenario(grid, SCENARIOS, index))
         env.observer.refresh()
         budget.reset()  # the last fill's estimates belong to the last scenario
-        state = list(grid.post_outage_state)
-        for _ in range(12):
+        for state in feasible_walk(grid, rng, 12):
             result = grid.evaluate(tuple(state))
             for g in env.group_names:
                 ders, rating = env.observer.group_ders[g], float(grid.base_der_kw[env.observer.group_ders[g]].sum())
                 _, spare = island_kw(grid, tuple(state), result, ders)
                 assert budget.spare(g, env.observer(g, torch.tensor(state), result)) * rating <= spare + 1e-6
                 checked += 1
-            closes = [b for b, s in enumerate(state) if not s and b not in grid.forbidden]
-            rng.shuffle(closes)
-            nxt = next((b for b in closes if grid.is_feasible(state[:b] + [1] + state[b + 1:])), None)
-            if nxt is None:
-                break
-            state[nxt] = 1
         final = grid.evaluate(tuple(execute(env, stay(env), fill=budget)["state"]))  # the estimates a fill learns
         learned += len(budget.estimate)
         for g, estimate in budget.estimate.items():
@@ -89,8 +95,7 @@ def test_priority_screen_holds_back_ordinary_load_only():
     for index in range(6):
         grid.set_scenario(draw_scenario(grid, SCENARIOS, index))
         env.observer.refresh()
-        state = list(grid.post_outage_state)
-        for _ in range(10):
+        for state in feasible_walk(grid, rng, 10):
             result = grid.evaluate(tuple(state))
             for g in env.group_names:
                 obs = env.observer(g, torch.tensor(state), result)
@@ -103,11 +108,5 @@ def test_priority_screen_holds_back_ordinary_load_only():
                     weights = grid.load_weight[np.isin(grid.load_section, list(new))]
                     released += 1
                     ordinary += bool(weights.size == 0 or weights.max() <= 1.0)
-            closes = [b for b, s in enumerate(state) if not s and b not in grid.forbidden]
-            rng.shuffle(closes)
-            nxt = next((b for b in closes if grid.is_feasible(state[:b] + [1] + state[b + 1:])), None)
-            if nxt is None:
-                break
-            state[nxt] = 1
     grid.set_scenario(draw_scenario(grid, SCENARIOS, 0))
     assert released > 0 and ordinary == 0

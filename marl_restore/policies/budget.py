@@ -61,17 +61,16 @@ class LocalBudget:
         loading = float(observation[4 * n + m:4 * n + 2 * m].max()) if m else 1.0
         return n, status, demand, available, loading
 
-    def _energizes(self, group: str, status, demand, i: int, weight=None) -> float:
-        """Demand a close of own breaker ``i`` energizes (with ``weight``, the observed section weights:
-        that demand times its weight): 0 behind an open own breaker, else its section and what hangs on
-        it through closed own breakers."""
+    def _energizes(self, group: str, status, demand, i: int) -> float:
+        """Demand (any per-section figure) a close of own breaker ``i`` energizes: 0 behind an open own
+        breaker, else its section and what hangs on it through closed own breakers."""
         parent = self.parent[group][i]
         if parent >= 0 and not status[parent]:
             return 0.0
         total, stack = 0.0, [i]
         while stack:
             j = stack.pop()
-            total += demand[j] * (1.0 if weight is None else weight[j])
+            total += demand[j]
             stack += [c for c in self.children[group][j] if status[c]]
         return total
 
@@ -94,20 +93,13 @@ class LocalBudget:
         n, status, demand, _, loading = self._read(group, observation)
         spare = self.spare(group, observation)
         kw = {i: self._energizes(group, status, demand, i) for i in range(n) if not status[i]}
-        over = {2 * i for i, k in kw.items() if k * (1 + self.margin) > spare and not self._priority(group, observation, status, i, k)}
+        weighted = demand * observation[3 * n:4 * n].numpy()  # with priority: the weighted demand
+        over = {2 * i for i, k in kw.items() if k * (1 + self.margin) > spare
+                and not (self.priority and k > 0 and self._energizes(group, status, weighted, i) > k * self.base_weight * (1 + 1e-6))}
         action = self.choose(group, observation, banned | over)
         i = action // 2
         self.asked[group] = (loading, kw.get(i, 0.0) if action % 2 == 0 and i < n else 0.0)
         return action
-
-    def _priority(self, group: str, observation: torch.Tensor, status, i: int, kw: float) -> bool:
-        """With ``priority``: whether the load a close of own breaker ``i`` energizes weighs more than
-        an ordinary load's on average."""
-        if not self.priority or kw <= 0:
-            return False
-        n = len(status)
-        demand, weight = observation[2 * n:3 * n].numpy(), observation[3 * n:4 * n].numpy()
-        return self._energizes(group, status, demand, i, weight) / kw > self.base_weight * (1 + 1e-6)
 
     def observe(self, group: str, observation: torch.Tensor) -> None:
         """After this agent's own executed close, alone in its step: learn the island's available kW."""

@@ -3,8 +3,9 @@
 Columns: a binary per controllable section (its breaker closed), each DER's kW and kvar, the reference
 unit's per-phase kW and kvar. Rows: the breaker tree (a section only with its parent), per-phase power
 balance with losses >= 0 and shunts at their largest injection, the engine's kW sharing, DER kW caps
-and apparent-power polygons (per phase or total). Every row is a relaxation of the OpenDSS problem
-(docs/optimum.md); cuts from OpenDSS checks are added with :meth:`IslandModel.add_cut`. Built once
+and apparent-power polygons (per phase or total). Every row but the per-phase balances is a
+relaxation of the OpenDSS problem; those are checked together with the rest on states where the
+limits bind (docs/optimum.md, "How far rows 2 and 3 hold"); cuts from OpenDSS checks are added with :meth:`IslandModel.add_cut`. Built once
 per feeder: :meth:`IslandModel.set_scenario` changes only coefficients, bounds and costs.
 """
 
@@ -241,6 +242,20 @@ class IslandModel:
         self.last_loss = float(col[self.loss_p])
         value = float(sum(self.data.weight[s] for s in on))
         return on, value, max(float(info.mip_dual_bound), value)
+
+    def admits(self, on: set[int]) -> bool:
+        """Whether this scenario's rows (cuts and tangents included) admit the island state ``on``: the
+        model with every section column fixed to it (an LP). Every OpenDSS-feasible state must pass
+        (tests/optimum/test_milp_rows.py)."""
+        h, cols = self.h, list(self.e.items())
+        for s, c in cols:
+            h.changeColBounds(c, float(s in on), float(s in on))
+        h.setOptionValue("time_limit", INF)
+        h.run()
+        infeasible = h.getModelStatus() == highspy.HighsModelStatus.kInfeasible
+        for s, c in cols:
+            h.changeColBounds(c, 0.0, 0.0 if s in self.data.forbidden else 1.0)
+        return not infeasible
 
     def everything(self) -> float:
         """The trivial bound: every section that may close energized."""

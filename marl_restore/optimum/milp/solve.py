@@ -7,7 +7,8 @@ island state otherwise, docs/optimum.md) and repair the candidate into the best 
 state the answer search finds. Every other incumbent HiGHS met on the way that beats the answer is
 checked and cut (or kept) the same way, so a round earns several cuts. An island is proven when its bound minus its answer is within ``gap``
 of its bound. The bound is the MILP's dual bound: valid for OpenDSS as long as every row is a
-relaxation and every cut removes only infeasible states.
+relaxation (the per-phase balances together with the rest: docs/optimum.md) and every cut removes
+only infeasible states.
 """
 
 from __future__ import annotations

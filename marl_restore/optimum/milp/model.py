@@ -1,12 +1,13 @@
 """The bound MILP of one island (HiGHS): which breaker sections to energize, the most weighted load.
 
-Columns: a binary per controllable section (its breaker closed), each DER's kW and kvar, the reference
-unit's per-phase kW and kvar. Rows: the breaker tree (a section only with its parent), per-phase power
-balance with losses >= 0 and shunts at their largest injection, the engine's kW sharing, DER kW caps
-and apparent-power polygons (per phase or total). Every row but the per-phase balances is a
-relaxation of the OpenDSS problem; those are checked together with the rest on states where the
-limits bind (docs/optimum.md, "How far rows 2 and 3 hold"); cuts from OpenDSS checks are added with :meth:`IslandModel.add_cut`. Built once
-per feeder: :meth:`IslandModel.set_scenario` changes only coefficients, bounds and costs.
+Columns: a binary per controllable section (its breaker closed), each DER's kW and kvar, the
+reference unit's per-phase kW and kvar. Rows: the breaker tree (a section only with its parent),
+per-phase power balance with losses >= 0 and shunts at their largest injection, the engine's kW
+sharing, DER kW caps and apparent-power polygons (per phase or total). Every row but the per-phase
+balances is a relaxation of the OpenDSS problem; those are checked together with the rest on states
+where the limits bind (docs/optimum.md, "How far rows 2 and 3 hold"); cuts from OpenDSS checks are
+added with :meth:`IslandModel.add_cut`. Built once per feeder: :meth:`IslandModel.set_scenario`
+changes only coefficients, bounds and costs.
 """
 
 from __future__ import annotations

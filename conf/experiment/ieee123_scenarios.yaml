@@ -29,6 +29,9 @@ train:
   # against 5.57 / 7.53 / 18.33 % with the default joint-step checks, fewest refused first, 5 scenarios)
   # Evaluated turns=true fill=greedy_local_priority (the screen on ordinary load only): 4.57 / 6.77 / 6.41 %,
   # refused 7.3-9.5 %. Retrained with check_execution=turns_priority: 6.19 / 6.62 / 6.28 %, not adopted.
+  # The runs select checkpoints at episodes 50 / 100 / 50: train.episodes=300 eval_every=10
+  # validation_scenarios=50 gives 4.25 / 7.02 / 6.41 % (the same median) in 61-81 s of training instead
+  # of 208-257 s; 30 updates per episode 4.72 / 6.30 %, agent.hidden=[256,256] 6.96 / 6.19 % (seeds 0-1).
   check_execution: turns_budget
   best_by: most_restored
   validation_scenarios: 20

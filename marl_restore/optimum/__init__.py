@@ -71,6 +71,7 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
         "states_checked": found.get("states_checked"), "states_feasible": found.get("states_feasible"),
         "rounds": found.get("milp_rounds", 0), "milp_rounds": found.get("milp_rounds"),
         "milp_cuts": found.get("cuts"), "milp_cuts_consistent": found.get("cuts_consistent"),
+        "milp_rows_consistent": found.get("rows_consistent"),
         "milp_build_seconds": found.get("milp_build_seconds"), "milp_solve_seconds": found.get("milp_solve_seconds"),
         "verify_seconds": found.get("verify_seconds"),
         "limits": dataclasses.asdict(grid.spec.limits),

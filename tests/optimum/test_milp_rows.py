@@ -6,7 +6,7 @@ import pytest
 
 from marl_restore.grid import RestorationGrid
 from marl_restore.grid.scenario import ScenarioSampler, draw_scenario
-from marl_restore.optimum.milp import read_network
+from marl_restore.optimum.milp import read_network, solve_milp
 from marl_restore.optimum.milp.model import IslandModel
 
 
@@ -47,3 +47,23 @@ def test_rows_admit_every_maximal_feasible_state_and_reject_most_beyond(feeder, 
                 beyond += 1
                 rejected += not passes
     assert admitted >= 3 * walks and beyond >= 2 * walks and rejected >= 0.5 * beyond, (admitted, beyond, rejected)
+
+
+def test_an_answer_the_rows_cut_off_is_never_called_optimal():
+    """A row that is no relaxation (here a breaker-tree row made to forbid a section of the proven
+    optimum) can end a proof early; the feasible answer it cuts off (the warm start offers it) then
+    makes the status ``bounded``, with ``rows_consistent`` false."""
+    grid = RestorationGrid("ieee123", coupling="networked")
+    found = solve_milp(grid)
+    assert found["status"] == "optimal" and found["rows_consistent"]
+    on = grid.energized_sections(found["best"].state)
+    wrong_rows = 0
+    for model in found["models"]:
+        for s, row in model.tree_rows.items():
+            if s in on:  # e_s - e_parent <= -1: s off in every state the model admits
+                model.h.changeRowBounds(row, -np.inf, -1.0)
+                wrong_rows += 1
+    assert wrong_rows
+    wrong = solve_milp(grid, net=found["network"], models=found["models"], start=found["best"].state)
+    assert wrong["best"].restored_weighted == pytest.approx(found["best"].restored_weighted)
+    assert not wrong["rows_consistent"] and wrong["status"] == "bounded"

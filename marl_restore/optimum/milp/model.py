@@ -73,10 +73,11 @@ class IslandModel:
         self._row({self.q[isl.reference]: 1.0, **{c: -1.0 for c in self.ref_q.values()}}, 0.0, 0.0)
 
     def _tree_rows(self) -> None:
+        self.tree_rows = {}  # section -> its row e_s - e_parent <= 0
         for s in self.island.sections:
             parent = self.island.parent[s]
             if parent in self.e:
-                self._row({self.e[s]: 1.0, self.e[parent]: -1.0}, -INF, 0.0)
+                self.tree_rows[s] = self._row({self.e[s]: 1.0, self.e[parent]: -1.0}, -INF, 0.0)
 
     def _injection(self, phase: int, kind: str) -> dict[int, float]:
         """Columns injecting on ``phase``: the reference's own phase column, a PQ unit's even share."""

@@ -208,10 +208,13 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     state = tuple(max(island_state(net, s.k, s.best)[b] for s in searches) for b in range(len(grid.breaker_names)))
     best = grid.evaluate_fresh(state)
     consistent = all(m.satisfies_cuts(s.best) for m, s in zip(models, searches))
+    # the rows themselves must admit the feasible answer (the per-phase balances: docs/optimum.md)
+    admitted = all(m.admits(s.best) for m, s in zip(models, searches))
     bound = data.core_weighted + sum(bounds.values())
-    status = "optimal" if not open_ and consistent else "bounded"
+    status = "optimal" if not open_ and consistent and admitted else "bounded"
     solve_seconds = sum(m.solve_seconds for m in models)
-    extra = {"cuts": cuts, "cuts_consistent": consistent, "islands": len(models), "milp_solve_seconds": solve_seconds,
+    extra = {"cuts": cuts, "cuts_consistent": consistent, "rows_consistent": admitted, "islands": len(models),
+             "milp_solve_seconds": solve_seconds,
              "network": net, "models": models,  # for the next scenario of this grid (ScenarioOptima)
              "verify_seconds": time.perf_counter() - begin - build - solve_seconds}
     return _result(grid, net, status, best, bound, rounds, build, begin, extra)

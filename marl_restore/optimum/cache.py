@@ -17,7 +17,7 @@ from ..grid.feeders import default_cache_dir, file_digests, manifest_files
 
 # Part of the cache key. Bump it whenever a change to the engine (grid/), the MILP (optimum/milp/) or
 # the enumeration can change the optimum of a case: older cache entries are then unused.
-OPTIMUM_MODEL_VERSION = 8  # 8: an answer the rows cut off is `bounded` (rows_consistent)
+OPTIMUM_MODEL_VERSION = 8  # 8: an answer the rows cut off is `bounded` (rows_consistent); ties to the watt
 # Their versions are part of the cache key too: this package, the power flow, the MILP solver.
 KEY_DISTRIBUTIONS = ("marl_restore", "opendssdirect.py", "dss-python", "highspy")
 # A cache entry without these is foreign or damaged, and is solved again.

@@ -20,9 +20,10 @@ def enumerate_optimum(grid: RestorationGrid, max_states: int = 1 << 20) -> dict:
             continue
         result = grid.evaluate(state)
         feasible += 1
-        # Ties: prefer more served kW, then fewer closed breakers.
-        key = (round(result.restored_weighted, 6), round(result.restored_kw, 6), -sum(state))
-        if best is None or key > (round(best.restored_weighted, 6), round(best.restored_kw, 6), -sum(best.state)):
+        # Ties: prefer more served kW (to the watt: constant-power loads serve their rating, and the
+        # engine's dispatch tolerance moves served kW by about 1e-5), then fewer closed breakers.
+        key = (round(result.restored_weighted, 6), round(result.restored_kw, 3), -sum(state))
+        if best is None or key > (round(best.restored_weighted, 6), round(best.restored_kw, 3), -sum(best.state)):
             best = result
     status = "optimal" if best is not None else "infeasible"
     best = best or grid.evaluate(grid.post_outage_state)

@@ -178,8 +178,11 @@ class RestorationEnv(EnvBase):
     def _solve_feeder_mask(self, state: tuple[int, ...]) -> np.ndarray:
         """[close b0, open b0, ...] validity for the whole feeder, one cached check per breaker."""
         closed = np.array(state, dtype=bool)
-        check = self.grid.is_feasible if self.mask_check == "power_flow" else self.grid.within_budget
-        flip_ok = np.array([check(state[:i] + (1 - s,) + state[i + 1:]) for i, s in enumerate(state)], dtype=bool)
+        if self.mask_check == "power_flow":
+            flip_ok = np.array([self.grid.is_feasible(state[:i] + (1 - s,) + state[i + 1:])
+                                for i, s in enumerate(state)], dtype=bool)
+        else:
+            flip_ok = self.grid.flips_within_budget(state)
         return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:

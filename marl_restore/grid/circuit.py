@@ -276,6 +276,7 @@ class Circuit(Topology):
             return section_of[a], section_of[b]
 
         self._breaker_ends = [ends(e) for e in self._breaker_elements]
+        self._breaker_end_array = np.array(self._breaker_ends, dtype=np.int64).reshape(-1, 2)
         all_tie_ends = [ends(e) for e in spec.ties]
         self._tie_ends = all_tie_ends if spec.coupling == "networked" else []
 

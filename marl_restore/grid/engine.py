@@ -101,6 +101,23 @@ class RestorationGrid(PowerFlow, Circuit):
         condition alone, no power flow (always True when built with ``budget_screen=False``)."""
         return not self.budget_screen or self._budget_cached(self.scenario.key, tuple(int(s) for s in state))
 
+    def flips_within_budget(self, state) -> np.ndarray:
+        """``within_budget`` of every single-breaker flip of ``state`` (spec order): the closes screened
+        in one pass (``closes_over_budget``), the opens one by one (an open may split an island)."""
+        state = tuple(int(s) for s in state)
+        ok = np.ones(len(state), dtype=bool)
+        if not self.budget_screen:
+            return ok
+        closes = [b for b, s in enumerate(state) if not s]
+        for b in set(range(len(state))) - set(closes):
+            ok[b] = self.within_budget(state[:b] + (0,) + state[b + 1:])
+        if closes:
+            ok[closes] = ~self.closes_over_budget(state, closes)
+            if any(state[b] for b in self.forbidden):
+                ok[closes] = False
+            ok[[b for b in closes if b in self.forbidden]] = False
+        return ok
+
     def is_feasible(self, state) -> bool:
         """``evaluate(state).feasible``, skipping the power flow when the budget screen decides."""
         return self._feasible_cached(self.scenario.key, tuple(int(s) for s in state))

@@ -81,3 +81,30 @@ class Topology:
         cap = np.bincount(island_of[self.der_section], weights=self.der_kw_cap, minlength=self.n_sections)
         live = list(members)
         return bool(np.any(load[live] > cap[live] * (1.0 + self.spec.limits.der_tolerance)))
+
+    def closes_over_budget(self, state, closes) -> np.ndarray:
+        """``over_budget`` of ``state`` with each breaker of ``closes`` (open in it) closed, all in one
+        pass: each candidate merges the two islands at its breaker's ends, and its islands' loads and
+        capacities are the same sequential sums ``over_budget`` takes (bit for bit)."""
+        closes = np.asarray(closes, dtype=np.int64)
+        if self.spec.load_model != "constant_power" or not closes.size:
+            return np.zeros(len(closes), dtype=bool)
+        island_of, members, _ = self._energized_islands(state)
+        n, k = self.n_sections, len(closes)
+        live = np.zeros(n, dtype=bool)
+        live[list(members)] = True
+        ends = self._breaker_end_array[closes]
+        a, b = island_of[ends[:, 0]], island_of[ends[:, 1]]
+        low, high = np.minimum(a, b), np.maximum(a, b)
+        rows = np.arange(k)
+        labels = np.where(island_of[None, :] == high[:, None], low[:, None], island_of[None, :])
+        live_k = np.repeat(live[None, :], k, axis=0)
+        live_k[rows, high] = False
+        live_k[rows, low] = live[a] | live[b]
+        offset = (rows * n)[:, None]
+        load = np.bincount((labels[:, self.load_section] + offset).ravel(), weights=np.tile(self.load_rated_kw, k),
+                           minlength=k * n).reshape(k, n)
+        cap = np.bincount((labels[:, self.der_section] + offset).ravel(), weights=np.tile(self.der_kw_cap, k),
+                          minlength=k * n).reshape(k, n)
+        return np.any(live_k & (load > cap * (1.0 + self.spec.limits.der_tolerance)), axis=1)
+

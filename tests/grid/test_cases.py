@@ -8,6 +8,7 @@ import yaml
 
 from marl_restore.grid import RestorationGrid, SpecError, load_spec, parse_spec
 from marl_restore.cases.partition import build, render
+from marl_restore.grid.scenario import Scenario, ScenarioSampler, draw_scenario
 from marl_restore.grid.spec import spec_path
 from marl_restore.viz.maps import draw_feeder_map
 
@@ -201,3 +202,22 @@ def test_controls_and_coords_keys_are_validated():
     missing = dataclasses.replace(load_spec("ieee123"), bus_coords="123Bus/nope.dat")
     with pytest.raises(SpecError, match="bus_coords: file not found"):
         RestorationGrid(missing)
+
+
+def test_batched_close_screen_equals_the_screen_per_flip(name, grids):
+    """flips_within_budget (the closes in one pass) gives within_budget of every single flip, bit for bit,
+    on random states of random scenarios with breakers out of service and faulted sections."""
+    grid, rng = grids["networked"], np.random.default_rng(0)
+    sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), stuck_open=0.1, faulted=0.05, split="test")
+    n, tight = len(grid.breaker_names), 0
+    try:
+        for index in range(6):
+            draw_scenario(grid, sampler, index)
+            for p in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8):
+                state = tuple(int(x) for x in rng.random(n) < p)
+                per_flip = [grid.within_budget(state[:b] + (1 - s,) + state[b + 1:]) for b, s in enumerate(state)]
+                assert grid.flips_within_budget(state).tolist() == per_flip
+                tight += not all(per_flip)
+    finally:
+        grid.set_scenario(Scenario())
+    assert tight  # some flips were screened out: the comparison could fail

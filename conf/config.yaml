@@ -21,6 +21,8 @@ fill: none           # task=evaluate, a learned policy: greedy_local = once ever
                      #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
                      #   greedy_local_priority = the same screen on ordinary load only (priority load is asked for)
 turns: false         # task=evaluate, a learned policy: true = its agents take turns from the first step too
+phase_screen: false  # task=evaluate, a learned policy: true = an agent whose inverter carries its island's unbalance
+                     #   skips the closes its phase measurements say would overload it (marl_restore/policies/phase.py)
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:

@@ -210,6 +210,7 @@ class Config:
     policy: Optional[str] = MISSING
     fill: str = choice("none", "greedy_local", "greedy_local_budget", "greedy_local_priority")  # task=evaluate, a learned policy: the turn-taking completion
     turns: bool = MISSING  # task=evaluate, a learned policy: its agents take turns from the first step
+    phase_screen: bool = MISSING  # task=evaluate, a learned policy: skip closes the agent's own phase measurements rule out
     feeder: FeederConfig = MISSING
     feeders: FeedersConfig = MISSING
     env: EnvConfig = MISSING

@@ -55,6 +55,7 @@ class Observer:
         self._available = g.der_kw_cap / np.maximum(g.base_der_kw, 1e-9)
 
     def __call__(self, group: str, state: torch.Tensor, result: GridResult) -> torch.Tensor:
+        self.result = result  # what an agent's own instruments measure now (the own-phase screen reads its DERs')
         status = self.actions.observation(group, state)
         if self.kind == "paper":
             return status

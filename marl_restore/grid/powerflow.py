@@ -34,6 +34,9 @@ class GridResult:
     max_line_loading: float  # percent of the rating the limits use
     max_transformer_loading: float
     energized_loads: tuple[str, ...]
+    # per DER, its terminal's phase voltages (V) and the currents it injects (A), as its inverter measures them
+    der_phase_volts: tuple[tuple[complex, ...], ...] = ()
+    der_phase_amps: tuple[tuple[complex, ...], ...] = ()
 
 
 def violation(limit: str, *, element: str | None = None, der: str | None = None, phase: int | None = None,
@@ -198,16 +201,21 @@ class PowerFlow:
             p[i], q[i] = -powers[0::2].sum(), -powers[1::2].sum()
         return p, q
 
-    def _der_phase_loading(self, reference: dict[int, int]) -> np.ndarray:
-        """Per DER: its largest phase current over its rated phase current (terminal 1, this solve)."""
+    def _der_phase_loading(self, reference: dict[int, int]) -> tuple[np.ndarray, tuple, tuple]:
+        """Per DER: its largest phase current over its rated phase current (terminal 1, this solve), and
+        its terminal's phase voltage and injected current phasors."""
         dss = self.dss
         refs = set(reference.values())
         amps = np.zeros(len(self.der_names))
+        volts, currents = [], []
         for i, name in enumerate(self.der_names):
             dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
             n = dss.CktElement.NumConductors()
             amps[i] = max(dss.CktElement.CurrentsMagAng()[0:2 * n:2])
-        return amps / self.der_rated_amps
+            v, c = np.asarray(dss.CktElement.Voltages()[:2 * n]), np.asarray(dss.CktElement.Currents()[:2 * n])
+            volts.append(tuple((v[0::2] + 1j * v[1::2]).tolist()))
+            currents.append(tuple((-(c[0::2] + 1j * c[1::2])).tolist()))
+        return amps / self.der_rated_amps, tuple(volts), tuple(currents)
 
     def _loading_pct(self) -> np.ndarray:
         """Per PD element: percent of the rating the limits use (0 where a limit does not apply)."""
@@ -239,7 +247,7 @@ class PowerFlow:
         pct = self._loading_pct() if checked.any() else np.zeros(len(self._line_mask))
         line_load = float(pct[self._line_mask].max(initial=0.0))
         xfmr_load = float(pct[self._xfmr_mask].max(initial=0.0))
-        phase_loading = self._der_phase_loading(reference)
+        phase_loading, phase_volts, phase_amps = self._der_phase_loading(reference)
 
         violations = []
         if not (np.isfinite(v_min) and np.isfinite(v_max)):
@@ -262,5 +270,6 @@ class PowerFlow:
                 violations.append(f"der_phase:{name}")
         return GridResult(state, True, not violations, tuple(violations), served, weighted, rated, float(losses),
                           tuple(float(x) for x in p_out), tuple(float(x) for x in q_out),
-                          tuple(float(x) for x in phase_loading), v_min, v_max, line_load, xfmr_load, names)
+                          tuple(float(x) for x in phase_loading), v_min, v_max, line_load, xfmr_load, names,
+                          phase_volts, phase_amps)
 

@@ -34,6 +34,7 @@ from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
 from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import screened
+from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
@@ -51,6 +52,8 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         raise ConfigError(f"fill: completes a learned policy, not policy={source}")
     if cfg.turns and source in BASELINES:
         raise ConfigError(f"turns: a learned policy's execution, not policy={source}")
+    if cfg.phase_screen and source in BASELINES:
+        raise ConfigError(f"phase_screen: screens a learned policy's closes, not policy={source}")
     if source in ("greedy", "milp"):
         if source == "greedy":
             return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
@@ -83,7 +86,10 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         cfg.turns = True
     fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill != "greedy_local",
                                                     priority=cfg.fill == "greedy_local_priority")
-    return "learned", lambda: execute(env, LearnedPolicy(agents), fill=fill, turns=cfg.turns), run_id
+    budget = fill if hasattr(fill, "island_available") else None  # the learned closes share the fill's island bound
+    policy = phase_screened(env, LearnedPolicy(agents), cfg.phase_screen, budget)
+    fill = phase_screened(env, fill, cfg.phase_screen)
+    return "learned", lambda: execute(env, policy, fill=fill, turns=cfg.turns), run_id
 
 
 def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
@@ -145,7 +151,7 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
-               "turns": cfg.turns,
+               "turns": cfg.turns, "phase_screen": cfg.phase_screen,
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
                "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
     results.update(log_evaluation(cfg, results, out, grid.spec.name))

@@ -74,13 +74,19 @@ class LocalBudget:
             stack += [c for c in self.children[group][j] if status[c]]
         return total
 
-    def spare(self, group: str, observation: torch.Tensor) -> float:
-        """The island's spare kW this agent can vouch for (over its DER rating)."""
+    def island_available(self, group: str, observation: torch.Tensor) -> tuple[float, float]:
+        """(the agent's lower bound on its island's available kW, its own DERs' available kW), both over
+        its DER rating."""
         n, status, demand, available, loading = self._read(group, observation)
         on = [self._live(group, status, i) for i in range(n)]
         served = float(demand[on].sum())
         bound = max(available, served * (1 - self.margin) / loading if loading > 1e-6 else 0.0, self.estimate.get(group, 0.0))
-        return max(1.0 - loading, 0.0) * bound
+        return bound, available
+
+    def spare(self, group: str, observation: torch.Tensor) -> float:
+        """The island's spare kW this agent can vouch for (over its DER rating)."""
+        loading = self._read(group, observation)[4]
+        return max(1.0 - loading, 0.0) * self.island_available(group, observation)[0]
 
     def _live(self, group: str, status, i: int) -> bool:
         while i >= 0:

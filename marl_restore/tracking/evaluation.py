@@ -19,7 +19,7 @@ from .store import Tracker, flat_params, store_calls, tracking_uri
 
 METRICS = ("mean_gap", "median_gap", "p95_gap", "worst_gap", "within_1pct", "violations", "rejected",
            "rejected_share", "solution_seconds_mean", "decision_seconds_mean", "optimum_seconds_mean", "scenarios")
-EVALUATION_KEYS = ("policy", "fill", "turns", "feeder", "scenario", "scenarios", "optimum", "seed")
+EVALUATION_KEYS = ("policy", "fill", "turns", "phase_screen", "feeder", "scenario", "scenarios", "optimum", "seed")
 
 
 def evaluation_params(cfg: Config) -> dict[str, str]:

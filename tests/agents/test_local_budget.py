@@ -1,4 +1,5 @@
-"""The local budget screen (fill=greedy_local_budget, and fill=greedy_local_priority) on real IEEE123 power flows."""
+"""The local budget screen (fill=greedy_local_budget, and fill=greedy_local_priority) and the own-phase screen
+(phase_screen=true) on real IEEE123 power flows."""
 
 import random
 
@@ -6,9 +7,10 @@ import numpy as np
 import torch
 
 from marl_restore.env import RestorationEnv
-from marl_restore.grid.scenario import ScenarioSampler, draw_scenario
+from marl_restore.grid.scenario import Scenario, ScenarioSampler, draw_scenario
 from marl_restore.policies import GreedyLocal, execute
 from marl_restore.policies.budget import LocalBudget
+from marl_restore.policies.phase import PhaseScreen
 
 SCENARIOS = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), priority_probability=0.2,
                             priority_weight=(2.0, 5.0), stuck_open=0.1, faulted=0.05, seed=5)
@@ -110,3 +112,48 @@ def test_priority_screen_holds_back_ordinary_load_only():
                     ordinary += bool(weights.size == 0 or weights.max() <= 1.0)
     grid.set_scenario(draw_scenario(grid, SCENARIOS, 0))
     assert released > 0 and ordinary == 0
+
+
+def test_screen_holds_back_only_closes_that_overload_the_agents_own_phase():
+    """On random feasible states of random scenarios nearly every close the screen holds back without
+    a share is refused by OpenDSS on a phase current of the agent's own DER (the prediction errs on the
+    optimistic side), and it holds some back; the reference's share from an island bound holds back more."""
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget")
+    grid, rng = env.grid, random.Random(0)
+    screens = {"no share": PhaseScreen(env, GreedyLocal(env)),  # the reference's share of the balanced part: 0
+               "budget share": PhaseScreen(env, LocalBudget(env, GreedyLocal(env)))}  # from the island bound
+    held, wrong = dict.fromkeys(screens, 0), dict.fromkeys(screens, 0)
+    for index in range(8):
+        draw_scenario(grid, SCENARIOS, index)
+        env.observer.refresh()
+        for screen in screens.values():
+            screen.reset()
+        for state in feasible_walk(grid, rng, 14):
+            result = grid.evaluate(tuple(state))
+            for g in env.group_names:
+                own = {f"der_phase:{grid.der_names[d]}" for d in env.observer.group_ders[g]}
+                obs = env.observer(g, torch.tensor(state), result)
+                for name, screen in screens.items():
+                    for action in screen.overloads(g, obs):
+                        b = env.group_breakers[g][action // 2]
+                        after = grid.evaluate(tuple(state[:b] + [1] + state[b + 1:]))
+                        held[name] += 1
+                        wrong[name] += not (own & set(after.violations))
+    grid.set_scenario(Scenario())
+    assert held["no share"] >= 10 and wrong["no share"] <= 0.05 * held["no share"]
+    assert held["budget share"] > held["no share"]  # it trades some closes that fit for fewer refusals
+
+
+def test_screened_fill_asks_less_in_vain_and_stays_safe():
+    env = RestorationEnv("ieee123", observation="local", mask_check="budget")
+    plain = GreedyLocal(env)
+    screened = PhaseScreen(env, GreedyLocal(env))
+    refused = {"plain": 0, "screened": 0}
+    for index in range(6):
+        draw_scenario(env.grid, SCENARIOS, index)
+        for name, fill in (("plain", plain), ("screened", screened)):
+            result = execute(env, stay(env), fill=fill)
+            assert result["violations"] == 0 and env.grid.evaluate_fresh(tuple(result["state"])).feasible
+            refused[name] += result["rejected"]
+    env.grid.set_scenario(Scenario())
+    assert refused["screened"] < refused["plain"]

@@ -1,0 +1,118 @@
+"""The own-phase screen (``phase_screen=true``): an agent whose inverter carries its island's unbalance
+skips the closes that its own phase measurements say would overload one of its phases, instead of
+asking and being refused.
+
+In an island the grid-forming reference unit takes every phase's share of a close that the other
+units do not: they inject balanced power (equal on each phase), so at least the close's unbalanced
+part, ``dS_ph - sum(dS) / 3`` per phase, lands on the reference. An agent can tell that its own unit is
+that reference from its own terminal: its phase powers differ, where a balanced unit's are equal.
+It then predicts each phase current after the close as ``I_ph + conj(unbalanced_ph / V_ph)`` from the
+phasors its inverter measures, and skips the close when a phase would exceed its rated current. Taking
+only the unbalanced part keeps the prediction on the optimistic side (the reference's share of the
+balanced part, unknown locally, only adds to it), so the screen rarely holds back a close that fits.
+The per-phase demand of each own section is fixed layout (which phase each load hangs on, measured at
+the section's boundary once with every breaker closed, scaled by the scenario's demand), as an
+operator knows the one-line diagram and the loads of the microgrid he runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .execution import Choose
+
+UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carries its island's unbalance
+
+
+class PhaseScreen:
+    """``choose`` with the screen: the closes that would overload an own phase are added to its banned actions."""
+
+    def __init__(self, env, choose: Choose, bound=None):
+        """``bound``: a :class:`~marl_restore.policies.budget.LocalBudget` whose lower bound on the island's
+        available kW gives the reference's share of a close's balanced part (default: ``choose`` if it
+        is one; without one the share is taken as 0)."""
+        grid = env.grid
+        if grid.spec.limits.der_rating != "per_phase":
+            raise ValueError("phase_screen: the case checks DER limits on total kVA (feeder.der_rating=total)")
+        self.env, self.choose = env, choose
+        self.bound = bound if bound is not None else (choose if hasattr(choose, "island_available") else None)
+        scenario = grid.scenario
+        grid.set_scenario(type(scenario)())
+        self.base_kw = self._section_kw(grid)
+        self.flows = grid.section_phase_power((1,) * len(grid.breaker_names))  # kVA per section and phase
+        grid.set_scenario(scenario)
+        grid.reset()
+        behind = np.array([far for _, far in grid.breaker_sections])
+        self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
+        self.parent = {g: env.observer.parents(g) for g in env.group_names}
+        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
+                         for g, ps in self.parent.items()}
+        self.refresh()
+
+    @staticmethod
+    def _section_kw(grid) -> np.ndarray:
+        return np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
+
+    def refresh(self) -> None:
+        """The active scenario's per-phase demand: the base flows scaled by each section's demand."""
+        kw = self._section_kw(self.env.grid)
+        scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
+        self.demand = self.flows * scale[:, None]
+
+    def reset(self) -> None:
+        self.refresh()  # execute() resets at the start of every restoration, after set_scenario
+        getattr(self.choose, "reset", lambda: None)()
+
+    def observe(self, group: str, observation: torch.Tensor) -> None:
+        getattr(self.choose, "observe", lambda g, o: None)(group, observation)
+
+    def _energizes(self, group: str, status, i: int) -> np.ndarray:
+        """Per-phase kVA a close of own breaker ``i`` energizes: its section and what hangs on it through
+        closed own breakers (0 behind an open own breaker)."""
+        parent = self.parent[group][i]
+        if parent >= 0 and not status[parent]:
+            return np.zeros(3, dtype=complex)
+        total, stack = np.zeros(3, dtype=complex), [i]
+        while stack:
+            j = stack.pop()
+            total += self.demand[self.group_behind[group][j]]
+            stack += [c for c in self.children[group][j] if status[c]]
+        return total
+
+    def overloads(self, group: str, observation: torch.Tensor) -> set[int]:
+        """The close actions of ``group`` its own measurements say would overload one of its phases."""
+        env, result = self.env, self.env.observer.result
+        grid, n = env.grid, len(env.group_breakers[group])
+        status = observation[:n].numpy() > 0.5
+        tol = 1.0 + grid.spec.limits.der_tolerance
+        over = set()
+        share = 0.0  # the reference's share of the balanced part: own available kW over the island's (a lower bound)
+        if self.bound is not None:
+            island, own = self.bound.island_available(group, observation)
+            share = min(own / island, 1.0) if island > 0 else 0.0
+        live = grid.energized_sections(result.state)  # a breaker's relay sees whether its line side is live
+        closes = [i for i, b in enumerate(env.group_breakers[group])
+                  if not status[i] and grid.breaker_sections[b][0] in live]
+        for d in env.observer.group_ders[group]:
+            if not result.der_phase_volts or len(result.der_phase_volts[d]) < 3:
+                continue
+            v, amps = np.asarray(result.der_phase_volts[d][:3]), np.asarray(result.der_phase_amps[d][:3])
+            power = v * np.conj(amps)
+            if not np.all(np.abs(v) > 0) or np.max(np.abs(power - power.mean())) <= UNBALANCE * abs(power.mean()):
+                continue  # dead, or balanced: not the unit that carries the island's unbalance
+            for i in closes:
+                added = self._energizes(group, status, i)
+                unbalanced = added - (1.0 - share) * added.sum() / 3
+                after = amps + np.conj(unbalanced * 1000.0 / v)
+                if np.abs(after).max() > grid.der_rated_amps[d] * tol:
+                    over.add(2 * i)
+        return over
+
+    def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
+        return self.choose(group, observation, banned | self.overloads(group, observation))
+
+
+def phase_screened(env, choose: Choose | None, on: bool, bound=None) -> Choose | None:
+    """``choose`` behind the own-phase screen when ``on`` (``None`` stays ``None``)."""
+    return PhaseScreen(env, choose, bound) if on and choose is not None else choose

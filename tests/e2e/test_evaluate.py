@@ -72,6 +72,10 @@ def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypat
     assert taking_turns["turns"] and taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
     with pytest.raises(ConfigError, match="turns: a learned policy's execution"):
         evaluate_task(compose(["scenario=random", "policy=greedy_local", "turns=true"]))
+    screened = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local", "phase_screen=true"]))
+    assert screened["phase_screen"] and screened["violations"] == 0 and screened["scenarios"] == 5
+    with pytest.raises(ConfigError, match="phase_screen: screens a learned policy's closes"):
+        evaluate_task(compose(["scenario=random", "policy=greedy", "phase_screen=true"]))
 
 
 def test_fill_takes_turns_and_bans_what_was_refused():

@@ -48,6 +48,7 @@ class PhaseScreen:
         self.parent = {g: env.observer.parents(g) for g in env.group_names}
         self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
                          for g, ps in self.parent.items()}
+        self._live: tuple = (None, set())
         self.refresh()
 
     @staticmethod
@@ -59,6 +60,7 @@ class PhaseScreen:
         kw = self._section_kw(self.env.grid)
         scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
         self.demand = self.flows * scale[:, None]
+        self._live = (None, set())
 
     def reset(self) -> None:
         self.refresh()  # execute() resets at the start of every restoration, after set_scenario
@@ -91,7 +93,9 @@ class PhaseScreen:
         if self.bound is not None:
             island, own = self.bound.island_available(group, observation)
             share = min(own / island, 1.0) if island > 0 else 0.0
-        live = grid.energized_sections(result.state)  # a breaker's relay sees whether its line side is live
+        if self._live[0] != result.state:  # a breaker's relay sees whether its line side is live
+            self._live = (result.state, grid.energized_sections(result.state))
+        live = self._live[1]
         closes = [i for i, b in enumerate(env.group_breakers[group])
                   if not status[i] and grid.breaker_sections[b][0] in live]
         for d in env.observer.group_ders[group]:

@@ -48,7 +48,7 @@ class PhaseScreen:
         self.parent = {g: env.observer.parents(g) for g in env.group_names}
         self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
                          for g, ps in self.parent.items()}
-        self._live: tuple = (None, set())
+        self._live: tuple = (None, None)
         self.refresh()
 
     @staticmethod
@@ -60,7 +60,7 @@ class PhaseScreen:
         kw = self._section_kw(self.env.grid)
         scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
         self.demand = self.flows * scale[:, None]
-        self._live = (None, set())
+        self._live = (None, None)
 
     def reset(self) -> None:
         self.refresh()  # execute() resets at the start of every restoration, after set_scenario
@@ -82,35 +82,43 @@ class PhaseScreen:
             stack += [c for c in self.children[group][j] if status[c]]
         return total
 
+    def _reference(self, result, d: int):
+        """(phase voltages, injected currents) of DER ``d`` when it carries its island's unbalance, else None."""
+        if not result.der_phase_volts or len(result.der_phase_volts[d]) < 3:
+            return None
+        v, amps = np.asarray(result.der_phase_volts[d][:3]), np.asarray(result.der_phase_amps[d][:3])
+        power = v * np.conj(amps)
+        if not np.all(np.abs(v) > 0) or np.max(np.abs(power - power.mean())) <= UNBALANCE * abs(power.mean()):
+            return None  # dead, or balanced
+        return v, amps
+
     def overloads(self, group: str, observation: torch.Tensor) -> set[int]:
         """The close actions of ``group`` its own measurements say would overload one of its phases."""
         env, result = self.env, self.env.observer.result
+        references = [(d, x) for d in env.observer.group_ders[group] if (x := self._reference(result, d)) is not None]
+        if not references:
+            return set()
         grid, n = env.grid, len(env.group_breakers[group])
         status = observation[:n].numpy() > 0.5
-        tol = 1.0 + grid.spec.limits.der_tolerance
-        over = set()
+        if self._live[0] != result.state:  # a breaker's relay sees whether its line side is live
+            island_of, members, _ = grid._energized_islands(result.state)
+            self._live = (result.state, (island_of, members))
+        island_of, members = self._live[1]
+        closes = [i for i, b in enumerate(env.group_breakers[group])
+                  if not status[i] and island_of[grid.breaker_sections[b][0]] in members]
+        if not closes:
+            return set()
         share = 0.0  # the reference's share of the balanced part: own available kW over the island's (a lower bound)
         if self.bound is not None:
             island, own = self.bound.island_available(group, observation)
             share = min(own / island, 1.0) if island > 0 else 0.0
-        if self._live[0] != result.state:  # a breaker's relay sees whether its line side is live
-            self._live = (result.state, grid.energized_sections(result.state))
-        live = self._live[1]
-        closes = [i for i, b in enumerate(env.group_breakers[group])
-                  if not status[i] and grid.breaker_sections[b][0] in live]
-        for d in env.observer.group_ders[group]:
-            if not result.der_phase_volts or len(result.der_phase_volts[d]) < 3:
-                continue
-            v, amps = np.asarray(result.der_phase_volts[d][:3]), np.asarray(result.der_phase_amps[d][:3])
-            power = v * np.conj(amps)
-            if not np.all(np.abs(v) > 0) or np.max(np.abs(power - power.mean())) <= UNBALANCE * abs(power.mean()):
-                continue  # dead, or balanced: not the unit that carries the island's unbalance
-            for i in closes:
-                added = self._energizes(group, status, i)
-                unbalanced = added - (1.0 - share) * added.sum() / 3
-                after = amps + np.conj(unbalanced * 1000.0 / v)
-                if np.abs(after).max() > grid.der_rated_amps[d] * tol:
-                    over.add(2 * i)
+        added = np.array([self._energizes(group, status, i) for i in closes]).reshape(-1, 3)
+        unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
+        over = set()
+        tol = 1.0 + grid.spec.limits.der_tolerance
+        for d, (v, amps) in references:
+            after = np.abs(amps[None, :] + np.conj(unbalanced * 1000.0 / v[None, :])).max(axis=1)
+            over |= {2 * i for i, a in zip(closes, after) if a > grid.der_rated_amps[d] * tol}
         return over
 
     def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:

@@ -7,9 +7,11 @@ units do not: they inject balanced power (equal on each phase), so at least the 
 part, ``dS_ph - sum(dS) / 3`` per phase, lands on the reference. An agent can tell that its own unit is
 that reference from its own terminal: its phase powers differ, where a balanced unit's are equal.
 It then predicts each phase current after the close as ``I_ph + conj(unbalanced_ph / V_ph)`` from the
-phasors its inverter measures, and skips the close when a phase would exceed its rated current. Taking
-only the unbalanced part keeps the prediction on the optimistic side (the reference's share of the
-balanced part, unknown locally, only adds to it), so the screen rarely holds back a close that fits.
+phasors its inverter measures, and skips the close when a phase would exceed its rated current. The
+reference also takes its share of the balanced part: its own available kW over the island's, which the
+agent bounds from below with the budget screen's estimate when it runs one (so the share is taken
+large, and some closes that fit are held back); without one the share is taken as 0, which keeps the
+prediction on the optimistic side, so the screen then rarely holds back a close that fits.
 The per-phase demand of each own section is fixed layout (which phase each load hangs on, measured at
 the section's boundary once with every breaker closed, scaled by the scenario's demand), as an
 operator knows the one-line diagram and the loads of the microgrid he runs.
@@ -20,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..errors import ConfigError
 from .execution import Choose
 
 UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carries its island's unbalance
@@ -34,7 +37,8 @@ class PhaseScreen:
         is one; without one the share is taken as 0)."""
         grid = env.grid
         if grid.spec.limits.der_rating != "per_phase":
-            raise ValueError("phase_screen: the case checks DER limits on total kVA (feeder.der_rating=total)")
+            raise ConfigError("phase_screen: the case checks DER limits on total kVA (feeder.der_rating=total), "
+                              "not per phase")
         self.env, self.choose = env, choose
         self.bound = bound if bound is not None else (choose if hasattr(choose, "island_available") else None)
         scenario = grid.scenario

@@ -34,9 +34,10 @@ class GridResult:
     max_line_loading: float  # percent of the rating the limits use
     max_transformer_loading: float
     energized_loads: tuple[str, ...]
-    # per DER, its terminal's phase voltages (V) and the currents it injects (A), as its inverter measures them
-    der_phase_volts: tuple[tuple[complex, ...], ...] = ()
-    der_phase_amps: tuple[tuple[complex, ...], ...] = ()
+    # per DER, its terminal's conductor voltages (V) and the currents into the element (A), as its inverter
+    # measures them: OpenDSS's flat (re, im, re, im, ...) lists, kept raw (this runs on every solve)
+    der_phase_volts: tuple[tuple[float, ...], ...] = ()
+    der_phase_amps: tuple[tuple[float, ...], ...] = ()
 
 
 def violation(limit: str, *, element: str | None = None, der: str | None = None, phase: int | None = None,
@@ -203,7 +204,7 @@ class PowerFlow:
 
     def _der_phase_loading(self, reference: dict[int, int]) -> tuple[np.ndarray, tuple, tuple]:
         """Per DER: its largest phase current over its rated phase current (terminal 1, this solve), and
-        its terminal's phase voltage and injected current phasors."""
+        its terminal's voltages and currents (flat re/im lists)."""
         dss = self.dss
         refs = set(reference.values())
         amps = np.zeros(len(self.der_names))
@@ -212,9 +213,8 @@ class PowerFlow:
             dss.Circuit.SetActiveElement(f"vsource.{name}_gfm" if i in refs else f"generator.{name}")
             n = dss.CktElement.NumConductors()
             amps[i] = max(dss.CktElement.CurrentsMagAng()[0:2 * n:2])
-            v, c = np.asarray(dss.CktElement.Voltages()[:2 * n]), np.asarray(dss.CktElement.Currents()[:2 * n])
-            volts.append(tuple((v[0::2] + 1j * v[1::2]).tolist()))
-            currents.append(tuple((-(c[0::2] + 1j * c[1::2])).tolist()))
+            volts.append(tuple(dss.CktElement.Voltages()[:2 * n]))
+            currents.append(tuple(dss.CktElement.Currents()[:2 * n]))
         return amps / self.der_rated_amps, tuple(volts), tuple(currents)
 
     def _loading_pct(self) -> np.ndarray:

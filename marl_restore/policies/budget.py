@@ -32,6 +32,30 @@ MARGIN = 0.05  # losses and voltage-dependent loads, over the rated demand a clo
 RISE = 0.003  # the smallest rise of the output fraction an estimate is taken from
 
 
+class OwnLayout:
+    """Each agent's own breakers as its operator knows them (:meth:`Observer.parents`): which hangs behind which."""
+
+    def __init__(self, env):
+        self.parent = {g: env.observer.parents(g) for g in env.group_names}
+        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
+                         for g, ps in self.parent.items()}
+
+    def energizes(self, group: str, status, values, i: int):
+        """``values`` (per own breaker's section: a number, or a row such as per-phase kVA) summed over what
+        a close of own breaker ``i`` energizes: 0 behind an open own breaker, else its section and what
+        hangs on it through closed own breakers."""
+        parent = self.parent[group][i]
+        total = values[i] * 0
+        if parent >= 0 and not status[parent]:
+            return total
+        stack = [i]
+        while stack:
+            j = stack.pop()
+            total = total + values[j]
+            stack += [c for c in self.children[group][j] if status[c]]
+        return total
+
+
 class LocalBudget:
     """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
 
@@ -43,9 +67,7 @@ class LocalBudget:
         grid = env.grid
         self.rating = {g: grid.base_der_kw[d] / max(float(grid.base_der_kw[d].sum()), 1e-9)
                        for g, d in env.observer.group_ders.items()}  # per own DER, over the group's rating
-        self.parent = {g: env.observer.parents(g) for g in env.group_names}
-        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
-                         for g, ps in self.parent.items()}
+        self.layout = OwnLayout(env)
         self.reset()
 
     def reset(self) -> None:
@@ -62,17 +84,7 @@ class LocalBudget:
         return n, status, demand, available, loading
 
     def _energizes(self, group: str, status, demand, i: int) -> float:
-        """Demand (any per-section figure) a close of own breaker ``i`` energizes: 0 behind an open own
-        breaker, else its section and what hangs on it through closed own breakers."""
-        parent = self.parent[group][i]
-        if parent >= 0 and not status[parent]:
-            return 0.0
-        total, stack = 0.0, [i]
-        while stack:
-            j = stack.pop()
-            total += demand[j]
-            stack += [c for c in self.children[group][j] if status[c]]
-        return total
+        return self.layout.energizes(group, status, demand, i)
 
     def island_available(self, group: str, observation: torch.Tensor) -> tuple[float, float]:
         """(the agent's lower bound on its island's available kW, its own DERs' available kW), both over
@@ -92,7 +104,7 @@ class LocalBudget:
         while i >= 0:
             if not status[i]:
                 return False
-            i = self.parent[group][i]
+            i = self.layout.parent[group][i]
         return True
 
     def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:

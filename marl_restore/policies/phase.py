@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError
+from .budget import OwnLayout
 from .execution import Choose
 
 UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carries its island's unbalance
@@ -49,9 +50,7 @@ class PhaseScreen:
         grid.reset()
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
-        self.parent = {g: env.observer.parents(g) for g in env.group_names}
-        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
-                         for g, ps in self.parent.items()}
+        self.layout = OwnLayout(env)
         self._live: tuple = (None, None)
         self.refresh()
 
@@ -73,24 +72,12 @@ class PhaseScreen:
     def observe(self, group: str, observation: torch.Tensor) -> None:
         getattr(self.choose, "observe", lambda g, o: None)(group, observation)
 
-    def _energizes(self, group: str, status, i: int) -> np.ndarray:
-        """Per-phase kVA a close of own breaker ``i`` energizes: its section and what hangs on it through
-        closed own breakers (0 behind an open own breaker)."""
-        parent = self.parent[group][i]
-        if parent >= 0 and not status[parent]:
-            return np.zeros(3, dtype=complex)
-        total, stack = np.zeros(3, dtype=complex), [i]
-        while stack:
-            j = stack.pop()
-            total += self.demand[self.group_behind[group][j]]
-            stack += [c for c in self.children[group][j] if status[c]]
-        return total
-
     def _reference(self, result, d: int):
         """(phase voltages, injected currents) of DER ``d`` when it carries its island's unbalance, else None."""
-        if not result.der_phase_volts or len(result.der_phase_volts[d]) < 3:
+        if not result.der_phase_volts or len(result.der_phase_volts[d]) < 6:
             return None
-        v, amps = np.asarray(result.der_phase_volts[d][:3]), np.asarray(result.der_phase_amps[d][:3])
+        v, c = np.asarray(result.der_phase_volts[d][:6]), np.asarray(result.der_phase_amps[d][:6])
+        v, amps = v[0::2] + 1j * v[1::2], -(c[0::2] + 1j * c[1::2])  # the current it injects
         power = v * np.conj(amps)
         if not np.all(np.abs(v) > 0) or np.max(np.abs(power - power.mean())) <= UNBALANCE * abs(power.mean()):
             return None  # dead, or balanced
@@ -116,7 +103,8 @@ class PhaseScreen:
         if self.bound is not None:
             island, own = self.bound.island_available(group, observation)
             share = min(own / island, 1.0) if island > 0 else 0.0
-        added = np.array([self._energizes(group, status, i) for i in closes]).reshape(-1, 3)
+        demand = self.demand[self.group_behind[group]]  # per own breaker's section and phase
+        added = np.array([self.layout.energizes(group, status, demand, i) for i in closes])
         unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
         over = set()
         tol = 1.0 + grid.spec.limits.der_tolerance

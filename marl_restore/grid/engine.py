@@ -109,7 +109,7 @@ class RestorationGrid(PowerFlow, Circuit):
         if not self.budget_screen:
             return ok
         closes = [b for b, s in enumerate(state) if not s]
-        for b in set(range(len(state))) - set(closes):
+        for b in (b for b, s in enumerate(state) if s):
             ok[b] = self.within_budget(state[:b] + (0,) + state[b + 1:])
         if closes:
             ok[closes] = ~self.closes_over_budget(state, closes)

@@ -15,7 +15,7 @@ defaults:
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
-policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_local or milp
+policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_multi, greedy_local or milp
 fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
                      #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
                      #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
@@ -41,7 +41,7 @@ train:
   demonstrations: 0    # DQN from demonstrations: this many teacher episodes (scenario=random: the teacher split,
                        #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
                        #   update adds a TD loss and a large-margin loss on a sample of them (0: none)
-  teacher: greedy      # greedy: the centralized look-ahead greedy | milp: the per-scenario MILP's answer (optimal or bounded, slower)
+  teacher: greedy      # greedy: the centralized look-ahead greedy | greedy_multi: its best of three rankings | milp: the per-scenario MILP's answer (optimal or bounded, slower)
   demo_margin: 0.05    # the teacher's action must score this much above every other (rewards are fractions of the total)
   demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes

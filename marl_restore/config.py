@@ -123,7 +123,7 @@ class TrainConfig:
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
     conflicts: bool = MISSING  # also learn that a first choice the repair had to overrule is refused (execution has no repair)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
-    teacher: str = choice("greedy", "milp")  # who plays them: the look-ahead greedy or the per-scenario MILP's answer
+    teacher: str = choice("greedy", "greedy_multi", "milp")  # who plays them: the look-ahead greedy, its best of three rankings or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
     demo_weight: float = number(ge=0)  # weight of that loss beside the TD losses
     eval_every: int = number(ge=1)

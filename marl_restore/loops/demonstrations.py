@@ -1,6 +1,6 @@
 """Teacher demonstrations for DQN from demonstrations (Hester et al., AAAI 2018).
 
-A centralized teacher (the look-ahead greedy, or the per-scenario MILP's answer) is played as decentralized
+A centralized teacher (the look-ahead greedy, its best of three rankings, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
 next breaker (a state the teacher itself checked); an agent with nothing left to close stays. With
@@ -23,15 +23,16 @@ from tensordict import TensorDictBase
 
 from ..config import Config
 from ..env import RestorationEnv, sampler
-from ..policies.greedy import greedy_plan
+from ..policies.greedy import greedy_multi_plan, greedy_plan
 
 log = logging.getLogger(__name__)
 
 
 def teacher_order(cfg: Config, grid) -> list[int]:
     """The breakers the teacher closes on the grid's active scenario, in its switching order."""
-    if cfg.train.teacher == "greedy":
-        states = [tuple(s) for s in greedy_plan(grid)["sequence"]]
+    if cfg.train.teacher in ("greedy", "greedy_multi"):
+        plan = greedy_plan if cfg.train.teacher == "greedy" else greedy_multi_plan
+        states = [tuple(s) for s in plan(grid)["sequence"]]
     else:
         from .evaluate import milp_plan
 

@@ -4,7 +4,7 @@
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
 ``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
-logged model), ``greedy`` (centralized look-ahead), ``greedy_local`` (decentralized) or ``milp`` (the
+logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized) or ``milp`` (the
 per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
 distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
 power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
@@ -32,7 +32,7 @@ from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
-from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
+from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_multi_plan, greedy_plan
 from ..policies.budget import screened
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
@@ -42,7 +42,7 @@ from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
-BASELINES = ("greedy", "greedy_local", "milp")
+BASELINES = ("greedy", "greedy_multi", "greedy_local", "milp")
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
@@ -54,10 +54,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         raise ConfigError(f"turns: a learned policy's execution, not policy={source}")
     if cfg.phase_screen and source in BASELINES:
         raise ConfigError(f"phase_screen: screens a learned policy's closes, not policy={source}")
-    if source in ("greedy", "milp"):
-        if source == "greedy":
-            return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
-                greedy_plan(grid)), None
+    if source in ("greedy", "greedy_multi"):
+        plan = greedy_plan if source == "greedy" else greedy_multi_plan
+        return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
+            plan(grid)), None
+    if source == "milp":
         return source, lambda: milp_plan(cfg, grid), None
     env_cfg = cfg.env
     if source == "greedy_local":

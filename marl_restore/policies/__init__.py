@@ -1,9 +1,9 @@
 """Policies that restore a scenario, all executed and checked the same way (:mod:`.execution`): the
 learned decentralized agents, the decentralized ``greedy_local`` baseline, the centralized look-ahead
-``greedy`` and the per-scenario optimum (``milp``) as switching plans."""
+``greedy`` (and ``greedy_multi``, its best of three rankings) and the per-scenario optimum (``milp``) as switching plans."""
 
 from .execution import execute, execute_plan
-from .greedy import GreedyLocal, greedy_plan
+from .greedy import GreedyLocal, greedy_multi_plan, greedy_plan
 from .learned import LearnedPolicy
 
-__all__ = ["execute", "execute_plan", "GreedyLocal", "greedy_plan", "LearnedPolicy"]
+__all__ = ["execute", "execute_plan", "GreedyLocal", "greedy_multi_plan", "greedy_plan", "LearnedPolicy"]

@@ -7,6 +7,13 @@ breakers), and the best one that keeps the grid feasible (cached power flow, bud
 taken, until none is. Executed as a switching sequence: a move's breakers close farthest first, so
 every close but the last switches a dead section and the grid only ever passes through the states
 the greedy checked.
+
+``greedy_multi_plan``: the same greedy run under each of ``RANKINGS`` (per kW; largest gain; priority
+first: the highest section weight on the move's path, then per kW), the run that restores most kept.
+Per kW alone fills a DER's worst phase with ordinary load before a heavy priority lateral whose path
+starts with ordinary sections (IEEE123, ``scenario=random``: 8 of 100 test scenarios 19-29 % below the
+optimum, docs/scenarios.md); the other two orders take that lateral first, and a knapsack greedy
+that keeps the better of per-kW and largest-gain is the textbook guard against the per-kW trap.
 """
 
 from __future__ import annotations
@@ -29,10 +36,19 @@ def _section_graph(grid: RestorationGrid) -> nx.Graph:
     return graph
 
 
+# sort keys of a move (gain per kW, gain, breakers, the highest section weight on its path)
+RANKINGS = {
+    "per_kw": lambda m: (-m[0], -m[1], len(m[2])),
+    "gain": lambda m: (-m[1], -m[0], len(m[2])),
+    "priority": lambda m: (-m[3], -m[0], -m[1], len(m[2])),
+}
+
+
 def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value: np.ndarray,
-           kw: np.ndarray, forbidden: frozenset[int]) -> list[tuple[float, float, list[int]]]:
-    """(gain per kW, gain, breakers from the energized island outwards) for every dead section that
-    open, allowed breakers can connect to an energized island."""
+           kw: np.ndarray, forbidden: frozenset[int]) -> list[tuple[float, float, list[int], float]]:
+    """(gain per kW, gain, breakers from the energized island outwards, the highest weight per kW of a
+    section on the path) for every dead section that open, allowed breakers can connect to an
+    energized island."""
     energized = grid.energized_sections(state)
     parent = {}  # BFS over open breakers from the energized sections: section -> (previous, breaker)
     frontier = list(energized)
@@ -55,13 +71,15 @@ def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value
             path.append(b)
         gain, added = float(value[sections].sum()), float(kw[sections].sum())
         if gain > 0:
-            moves.append((gain / added if added > 0 else np.inf, gain, path[::-1]))
+            weights = [value[s] / kw[s] if kw[s] > 0 else 0.0 for s in sections]
+            moves.append((gain / added if added > 0 else np.inf, gain, path[::-1], max(weights)))
     return moves
 
 
-def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None) -> dict:
+def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None, ranking: str = "per_kw") -> dict:
     """The look-ahead greedy from the post-outage state, on the grid's active scenario. ``forbidden``:
-    breakers that may not close (default: the scenario's out-of-service ones)."""
+    breakers that may not close (default: the scenario's out-of-service ones); ``ranking``: a key of
+    ``RANKINGS``."""
     forbidden = grid.forbidden if forbidden is None else forbidden
     start = time.perf_counter()
     graph = _section_graph(grid)
@@ -71,8 +89,8 @@ def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None) 
     state = grid.post_outage_state
     sequence, checks = [], 0
     while True:
-        moves = sorted(_moves(grid, graph, state, value, kw, forbidden), key=lambda m: (-m[0], -m[1], len(m[2])))
-        for _, _, path in moves:
+        moves = sorted(_moves(grid, graph, state, value, kw, forbidden), key=RANKINGS[ranking])
+        for _, _, path, _ in moves:
             nxt = list(state)
             for b in path:
                 nxt[b] = 1
@@ -90,6 +108,15 @@ def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None) 
     return {"policy": "greedy", "state": list(state), "sequence": [list(s) for s in sequence],
             "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
             "restored_kw": result.restored_kw, "checks": checks, "seconds": time.perf_counter() - start}
+
+
+def greedy_multi_plan(grid: RestorationGrid) -> dict:
+    """The look-ahead greedy under every ranking of ``RANKINGS``; the plan that restores the most weighted
+    load (ties: the first in ``RANKINGS``), with the seconds and checks of all runs."""
+    plans = [greedy_plan(grid, ranking=r) for r in RANKINGS]
+    best = max(plans, key=lambda p: p["restored_weighted"])  # max keeps the first of equals
+    return {**best, "policy": "greedy_multi", "ranking": list(RANKINGS)[plans.index(best)],
+            "checks": sum(p["checks"] for p in plans), "seconds": sum(p["seconds"] for p in plans)}
 
 
 class GreedyLocal:

@@ -36,3 +36,26 @@ def test_forbidden_breakers_stay_open():
     plan = greedy_plan(grid, forbidden=frozenset({first}))
     assert plan["state"][first] == 0 and all(s[first] == 0 for s in plan["sequence"])
     assert grid.is_feasible(plan["state"]) and plan["restored_weighted"] > 0
+
+
+def test_greedy_multi_keeps_its_best_ranking_and_checks_every_state(shared_grid):
+    """IEEE123 test scenario 0 of scenario=random: per kW fills pv1's worst phase with ordinary load
+    before the heavy priority lateral behind cb_l114; the priority-first ranking takes it first."""
+    from marl_restore.config import compose
+    from marl_restore.env import sampler
+    from marl_restore.grid.scenario import draw_scenario
+    from marl_restore.policies import greedy_multi_plan
+    from marl_restore.policies.greedy import RANKINGS
+
+    cfg = compose(["feeder=ieee123", "scenario=random"])
+    grid = shared_grid("ieee123")
+    grid.set_scenario(draw_scenario(grid, sampler(cfg, "test", 0), 0))
+    runs = {r: greedy_plan(grid, ranking=r)["restored_weighted"] for r in RANKINGS}
+    plan = greedy_multi_plan(grid)
+    assert plan["restored_weighted"] == max(runs.values()) > 1.2 * runs["per_kw"]
+    assert plan["ranking"] != "per_kw" and plan["policy"] == "greedy_multi"
+    previous = grid.post_outage_state
+    for state in map(tuple, plan["sequence"]):  # one close per step, each state fresh-checked
+        assert sum(a != b for a, b in zip(state, previous)) == 1 and grid.evaluate_fresh(state).feasible
+        previous = state
+    assert list(previous) == plan["state"]

@@ -73,3 +73,18 @@ def test_batched_demonstration_losses_equal_the_per_agent_ones(setup):
     samples = [a.demos.sample() for a in agents]
     stacked = batched.margin_losses(batched.stack_samples(samples, demos=True))
     torch.testing.assert_close(stacked, torch.stack([a.margin_loss(s) for a, s in zip(agents, samples)]))
+
+
+def test_the_multi_ranking_teacher_is_followed_to_its_own_answer(shared_grid):
+    from marl_restore.policies import greedy_multi_plan
+
+    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=3", "agent.network=mlp",
+                   "train.teacher=greedy_multi"])
+    env = make_env(cfg, shared_grid("ieee13"))
+    episodes = demonstrations(env, cfg)
+    assert not episodes["next", "violation"].any()
+    teacher = sampler(cfg, "teacher", cfg.seed)
+    for i in range(3):
+        draw_scenario(env.grid, teacher, i)
+        assert float(episodes[i, -1]["next", "restored_weighted"]) == pytest.approx(
+            greedy_multi_plan(env.grid)["restored_weighted"], rel=1e-6)

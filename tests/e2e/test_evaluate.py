@@ -34,7 +34,7 @@ def trained(tmp_path_factory):
     return tmp_path / "run"
 
 
-@pytest.mark.parametrize("policy", ["greedy", "milp", "greedy_local", "trained"])
+@pytest.mark.parametrize("policy", ["greedy", "greedy_multi", "milp", "greedy_local", "trained"])
 def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     source = str(trained) if policy == "trained" else policy
@@ -47,7 +47,7 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
         assert row["optimum_status"] == "optimal" and row["scenario"].startswith("test-")
     if policy == "milp":
         assert out["worst_gap"] == pytest.approx(0.0, abs=1e-9) and out["rejected"] == 0
-    if policy == "greedy":
+    if policy in ("greedy", "greedy_multi"):
         assert out["rejected"] == 0  # every move is checked before it is taken
     lines = (tmp_path / "scenarios.csv").read_text().splitlines()
     assert len(lines) == 6 and lines[0].startswith("scenario,")

@@ -24,6 +24,10 @@ train:
   eps_decay: 0.004
   eval_every: 25
   demonstrations: 1000   # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
+  teacher: greedy_multi   # the greedy's best of three rankings (1.51 % on the test split against 2.76 %): seeds 0-2
+                          #   4.22 / 5.67 / 5.51 % mean gap (p95 15.2 / 26.4 / 24.3 %) evaluated turns=true
+                          #   fill=greedy_local_priority phase_screen=true, against 4.22 / 6.32 / 6.13 % (p95 22.6 /
+                          #   27.5 / 28.2 %) with train.teacher=greedy, which gave every row of this file's comments below
   # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
   # task=evaluate turns=true fill=greedy_local_budget runs it (seeds 0-2: 5.57 / 7.78 / 8.18 % there,
   # against 5.57 / 7.53 / 18.33 % with the default joint-step checks, fewest refused first, 5 scenarios)

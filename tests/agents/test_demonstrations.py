@@ -23,15 +23,21 @@ def setup(shared_grid):
     return cfg, env, demonstrations(env, cfg)
 
 
+def reach_the_teachers_answers(cfg, env, episodes, plan) -> None:
+    """Every episode ends where ``plan`` (the teacher) does on its teacher-split scenario, without a violation."""
+    assert not episodes["next", "violation"].any()
+    for i in range(episodes.shape[0]):
+        draw_scenario(env.grid, sampler(cfg, "teacher", cfg.seed), i)
+        assert float(episodes[i, -1]["next", "restored_weighted"]) == pytest.approx(
+            plan(env.grid)["restored_weighted"], rel=1e-6)
+
+
 def test_demonstrations_reach_the_teachers_answer_on_their_own_split(setup):
     cfg, env, episodes = setup
     assert episodes.shape == (6, env.horizon)
-    assert not episodes["next", "violation"].any()
+    reach_the_teachers_answers(cfg, env, episodes, greedy_plan)
     teacher = sampler(cfg, "teacher", cfg.seed)
     for i in range(6):
-        draw_scenario(env.grid, teacher, i)
-        assert float(episodes[i, -1]["next", "restored_weighted"]) == pytest.approx(
-            greedy_plan(env.grid)["restored_weighted"], rel=1e-6)
         for g in env.group_names:
             steps = episodes[i][g]
             chosen = steps["action_mask"].gather(-1, steps["action"].unsqueeze(-1))
@@ -81,10 +87,4 @@ def test_the_multi_ranking_teacher_is_followed_to_its_own_answer(shared_grid):
     cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=3", "agent.network=mlp",
                    "train.teacher=greedy_multi"])
     env = make_env(cfg, shared_grid("ieee13"))
-    episodes = demonstrations(env, cfg)
-    assert not episodes["next", "violation"].any()
-    teacher = sampler(cfg, "teacher", cfg.seed)
-    for i in range(3):
-        draw_scenario(env.grid, teacher, i)
-        assert float(episodes[i, -1]["next", "restored_weighted"]) == pytest.approx(
-            greedy_multi_plan(env.grid)["restored_weighted"], rel=1e-6)
+    reach_the_teachers_answers(cfg, env, demonstrations(env, cfg), greedy_multi_plan)

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from ..config import Config
 from ..env import RestorationEnv, sampler
@@ -121,6 +122,7 @@ def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
 
 
 def evaluate_task(cfg: Config) -> dict:
+    torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
     name, run, trained_run = make_policy(cfg, grid)
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)

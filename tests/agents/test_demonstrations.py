@@ -18,7 +18,7 @@ from marl_restore.policies.greedy import greedy_plan
 
 @pytest.fixture(scope="module")
 def setup(shared_grid):
-    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=6", "agent.network=mlp"])
+    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=6", "agent.network=mlp", "train.teacher=greedy"])
     env = make_env(cfg, shared_grid("ieee13"))
     return cfg, env, demonstrations(env, cfg)
 

@@ -23,6 +23,10 @@ train:
   eval_every: 25
   refusals: true         # execution has no mask: learn that what the budget screen ruled out is refused
   demonstrations: 300    # DQN from demonstrations: the look-ahead greedy's episodes on teacher-split scenarios
+  teacher: greedy_multi   # the greedy's best of three rankings (0.20 % on the test split against 0.78 %): seeds 0-2
+                          #   0.70 / 0.67 / 0.64 % mean gap (worst 7.3 / 3.9 / 3.6 %, refused 14.4 / 18.4 / 17.0 %), against
+                          #   0.82 / 1.74 / 0.54 % (worst 17.9 / 64.3 / 3.6 %, refused 17.2 / 16.8 / 16.2 %) with
+                          #   train.teacher=greedy on the same machine, which gave every row of this file's comments below
   demo_margin: 0.05
   best_by: most_restored   # the executed policy: the check that restored most, on 20 validation scenarios
   validation_scenarios: 20

@@ -18,6 +18,11 @@ train:
   eval_every: 50
   updates_per_episode: 5
   demonstrations: 150     # the look-ahead greedy's episodes on teacher-split scenarios (2.5 min: 1 s each)
+  teacher: greedy_multi   # the greedy's best of three rankings (2.06 % on the test split against 3.30 %; 8-12 min of
+                          #   demonstrations instead of 2.5): seeds 0-2 5.35 / 6.24 / 7.41 % mean gap evaluated
+                          #   turns=true fill=greedy_local_priority phase_screen=true (p95 16.2-16.5 %), against
+                          #   6.05 / 7.83 / 7.94 % (p95 17.4-26.0 %) with train.teacher=greedy; fill=greedy_local_budget
+                          #   phase_screen=true 10.10 / 11.28 / 14.41 % against 9.79 / 11.32 / 11.09 %
   demo_margin: 0.1
   # the executed checkpoint: the one that restored most on 20 validation scenarios executed as
   # task=evaluate turns=true fill=greedy_local_budget runs it (as ieee123_scenarios). Evaluated with

@@ -23,16 +23,15 @@ from tensordict import TensorDictBase
 
 from ..config import Config
 from ..env import RestorationEnv, sampler
-from ..policies.greedy import greedy_multi_plan, greedy_plan
+from ..policies.greedy import GREEDY_PLANS
 
 log = logging.getLogger(__name__)
 
 
 def teacher_order(cfg: Config, grid) -> list[int]:
     """The breakers the teacher closes on the grid's active scenario, in its switching order."""
-    if cfg.train.teacher in ("greedy", "greedy_multi"):
-        plan = greedy_plan if cfg.train.teacher == "greedy" else greedy_multi_plan
-        states = [tuple(s) for s in plan(grid)["sequence"]]
+    if cfg.train.teacher in GREEDY_PLANS:
+        states = [tuple(s) for s in GREEDY_PLANS[cfg.train.teacher](grid)["sequence"]]
     else:
         from .evaluate import milp_plan
 

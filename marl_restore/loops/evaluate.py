@@ -33,7 +33,7 @@ from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
-from ..policies import GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_multi_plan, greedy_plan
+from ..policies import GREEDY_PLANS, GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import screened
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
@@ -43,7 +43,7 @@ from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
-BASELINES = ("greedy", "greedy_multi", "greedy_local", "milp")
+BASELINES = (*GREEDY_PLANS, "greedy_local", "milp")
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
@@ -55,8 +55,8 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         raise ConfigError(f"turns: a learned policy's execution, not policy={source}")
     if cfg.phase_screen and source in BASELINES:
         raise ConfigError(f"phase_screen: screens a learned policy's closes, not policy={source}")
-    if source in ("greedy", "greedy_multi"):
-        plan = greedy_plan if source == "greedy" else greedy_multi_plan
+    if source in GREEDY_PLANS:
+        plan = GREEDY_PLANS[source]
         return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
             plan(grid)), None
     if source == "milp":

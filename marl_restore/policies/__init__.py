@@ -3,7 +3,7 @@ learned decentralized agents, the decentralized ``greedy_local`` baseline, the c
 ``greedy`` (and ``greedy_multi``, its best of three rankings) and the per-scenario optimum (``milp``) as switching plans."""
 
 from .execution import execute, execute_plan
-from .greedy import GreedyLocal, greedy_multi_plan, greedy_plan
+from .greedy import GREEDY_PLANS, GreedyLocal, greedy_multi_plan, greedy_plan
 from .learned import LearnedPolicy
 
-__all__ = ["execute", "execute_plan", "GreedyLocal", "greedy_multi_plan", "greedy_plan", "LearnedPolicy"]
+__all__ = ["GREEDY_PLANS", "execute", "execute_plan", "GreedyLocal", "greedy_multi_plan", "greedy_plan", "LearnedPolicy"]

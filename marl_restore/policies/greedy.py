@@ -119,6 +119,9 @@ def greedy_multi_plan(grid: RestorationGrid) -> dict:
             "checks": sum(p["checks"] for p in plans), "seconds": sum(p["seconds"] for p in plans)}
 
 
+GREEDY_PLANS = {"greedy": greedy_plan, "greedy_multi": greedy_multi_plan}  # centralized plans by policy name
+
+
 class GreedyLocal:
     """The decentralized greedy, the fair baseline for decentralized agents: each agent ranks only its
     own open, in-service breakers by the same rule (weighted gain per kW, looking ahead along its own

@@ -49,6 +49,7 @@ class RestorationGrid(PowerFlow, Circuit):
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
         self.scenario, self.forbidden = Scenario(), frozenset()
+        self._live: tuple = (None, set())  # (scenario key, state): its energized sections
         # Two cache levels, both keyed by the scenario too: breaker state -> result, and the solve per
         # electrically distinct state.
         self._solve_cached = functools.lru_cache(maxsize=cache_size)(lambda key, s: self._solve(s))
@@ -136,8 +137,24 @@ class RestorationGrid(PowerFlow, Circuit):
         result = self._solve_cached(self.scenario.key, canonical)
         return self._with_service(result if canonical == state else dataclasses.replace(result, state=state))
 
-    def evaluate_fresh(self, state) -> GridResult:
-        return self._with_service(self._solve(tuple(int(s) for s in state)))
+    def evaluate_fresh(self, state, since: GridResult | None = None) -> GridResult:
+        """A fresh solve of ``state``. ``since``: a feasible fresh result of the active scenario (the
+        state being left); a ``state`` with its power flow (``canonical`` equal: it only switches
+        breakers between dead sections, which carry nothing) reuses its solve."""
+        state = tuple(int(s) for s in state)
+        if since is not None and since.feasible and self._switches_dead_only(since.state, state):
+            return self._with_service(dataclasses.replace(since, state=state))
+        return self._with_service(self._solve(state))
+
+    def _switches_dead_only(self, before: tuple[int, ...], after: tuple[int, ...]) -> bool:
+        """Every breaker switched from ``before`` to ``after`` has both ends dead in ``before`` (merging
+        or splitting dead islands leaves them dead: ``canonical`` is unchanged)."""
+        key = (self.scenario.key, before)
+        if self._live[0] != key:
+            self._live = (key, self.energized_sections(before))
+        live = self._live[1]
+        return all(a not in live and b not in live
+                   for (a, b), x, y in zip(self._breaker_ends, before, after) if x != y)
 
     def explain(self, state) -> list[dict]:
         """Every violated limit of ``state``, named (see PowerFlow.explain), out-of-service breakers first."""

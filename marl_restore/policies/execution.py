@@ -4,7 +4,8 @@ Decentralized (:func:`execute`): from the post-outage state of the grid's active
 picks an action from its own observation, never asking to close a breaker it sees out of service
 (nor, with ``env.opening`` off, to open a closed one).
 The joint action is solved in OpenDSS before it is carried out (fresh, or cached for learning
-curves); an infeasible one is rejected and not executed, so no violating state is ever reached
+curves; one that only switches breakers between dead sections keeps the state's power flow, so its
+check reuses the state's solve); an infeasible one is rejected and not executed, so no violating state is ever reached
 (``violations`` counts executed violating states: 0 by construction). Each agent whose action was
 rejected is told so, the only feedback it gets, and backs off at random, as stations sharing a
 channel do: with probability 1/2 it waits one step (stays) before asking again, else it asks again
@@ -39,6 +40,13 @@ import torch
 Choose = Callable[[str, torch.Tensor, set[int]], int]  # (group, observation, banned actions) -> action
 
 
+def _checker(grid, fresh: bool) -> Callable:
+    """(state, the executed state's result) -> the check of ``state``: a fresh solve, except where the
+    state only switches breakers between dead sections (the executed state's solve holds, no new
+    study needed), or the cached result (``fresh=False``)."""
+    return grid.evaluate_fresh if fresh else (lambda state, since: grid.evaluate(state))
+
+
 def _record(grid, state, current, sequence, rejected, seconds, decision_seconds) -> dict:
     return {
         "state": list(state),
@@ -66,9 +74,9 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
     always on an env whose agents were trained taking turns (``env.turns``)."""
     grid, turns = env.grid, turns or env.turns
     env.observer.refresh()  # the observations of the grid's active scenario
-    check = grid.evaluate_fresh if fresh else grid.evaluate
+    check = _checker(grid, fresh)
     state = grid.post_outage_state
-    current = check(state)
+    current = check(state, None)
     coins = torch.Generator().manual_seed(seed)
     for policy in (choose, fill):  # a policy with memory (the local budget screen) starts afresh
         getattr(policy, "reset", lambda: None)()
@@ -95,7 +103,7 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
         moved = nxt != state
         if not moved and not waited:
             break
-        result = check(nxt) if moved else current  # the power-flow check before the joint action is carried out
+        result = check(nxt, current) if moved else current  # the power-flow check before the joint action is carried out
         if result.feasible:
             if moved:
                 state, current = nxt, result
@@ -143,7 +151,7 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
             quiet += 1
             continue
         asks += 1
-        result = check(nxt)
+        result = check(nxt, current)
         if result.feasible:
             state, current, quiet = nxt, result, 0
             if hasattr(fill, "observe"):  # the mover measures its own DERs after its close
@@ -158,13 +166,13 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
 
 def execute_plan(grid, states: list[tuple[int, ...]], fresh: bool = True, decision_seconds: float = 0.0) -> dict:
     """A centralized plan: each state checked before it is switched to; a rejected one is skipped."""
-    check = grid.evaluate_fresh if fresh else grid.evaluate
+    check = _checker(grid, fresh)
     state = grid.post_outage_state
-    current = check(state)
+    current = check(state, None)
     sequence, rejected = [], 0
     start = time.perf_counter()
     for step, nxt in enumerate(map(tuple, states), start=1):
-        result = check(nxt)
+        result = check(nxt, current)
         switched = [b for b, (a, c) in enumerate(zip(state, nxt)) if a != c]
         if result.feasible:
             state, current = nxt, result

@@ -165,6 +165,38 @@ def test_breakers_behind_open_ones_share_the_solve(name, grids):
             assert getattr(fresh, field) == pytest.approx(getattr(result, field), rel=1e-6, abs=1e-6)
 
 
+def test_a_fresh_check_reuses_the_solve_only_for_dead_switches(name, grids):
+    """Execution's fresh checks: closing a breaker between dead sections keeps the state's power flow,
+    so the check reuses the solve of the state being left (the same numbers, no new solve); a close
+    with an energized end is solved afresh."""
+    grid = grids["networked"]
+    rng = np.random.default_rng(1)
+    n, tried = len(grid.breaker_names), 0
+    for _ in range(200):
+        state = tuple(int(x) for x in rng.random(n) < 0.2)
+        since = grid.evaluate_fresh(state)
+        live = grid.energized_sections(state)
+        dead = [b for b in range(n) if not state[b] and not set(grid.breaker_sections[b]) & live]
+        touching = [b for b in range(n) if not state[b] and set(grid.breaker_sections[b]) & live]
+        if not since.feasible or not dead or not touching:
+            continue
+        for b, reused in ((dead[0], True), (touching[0], False)):
+            after = state[:b] + (1,) + state[b + 1:]
+            solves = grid._last_solve
+            checked = grid.evaluate_fresh(after, since)
+            assert checked.state == after and (grid._last_solve is solves) == reused
+            fresh = grid.evaluate_fresh(after)
+            assert (checked.feasible, checked.violations, checked.energized_loads) == (
+                fresh.feasible, fresh.violations, fresh.energized_loads)
+            assert checked.restored_kw == pytest.approx(fresh.restored_kw, rel=1e-6, abs=1e-6)
+            if reused:
+                assert checked.restored_kw == since.restored_kw and checked.energized_loads == since.energized_loads
+        tried += 1
+        if tried == 3:
+            break
+    assert tried, "no sampled feasible state has both a dead and a live open breaker"
+
+
 def test_regulators_neutral_and_capacitors_as_specified(name, grids):
     grid, spec = grids["networked"], load_spec(name)
     dss = grid.dss

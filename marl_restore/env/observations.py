@@ -53,15 +53,26 @@ class Observer:
         self._weight = np.divide(weighted, kw, out=np.zeros(n), where=kw > 0) / self.weight_scale
         self._out = np.isin(np.arange(n), list(g.forbidden)).astype(float)
         self._available = g.der_kw_cap / np.maximum(g.base_der_kw, 1e-9)
+        self._fixed = {}  # per group: what its observation holds that only the scenario changes
+        for group, d in self.group_ders.items():
+            b = self.actions.group_breakers[group]
+            self._fixed[group] = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
+                                                 self._available[d]])
+        self._measured = (None, None, None)  # (result, every DER's output fraction, its phase loading)
+
+    def _measure(self, result: GridResult) -> tuple[np.ndarray, np.ndarray]:
+        if self._measured[0] is not result:  # every agent reads the same instruments of one state
+            output = np.asarray(result.der_kw) / np.maximum(self.grid.der_kw_cap, 1e-9)
+            phase = np.clip(np.nan_to_num(np.asarray(result.der_phase_loading)), 0.0, 10.0)  # a 0-kVA DER: inf
+            self._measured = (result, np.nan_to_num(output), phase)
+        return self._measured[1], self._measured[2]
 
     def __call__(self, group: str, state: torch.Tensor, result: GridResult) -> torch.Tensor:
         self.result = result  # what an agent's own instruments measure now (the own-phase screen reads its DERs')
         status = self.actions.observation(group, state)
         if self.kind == "paper":
             return status
-        b, d = self.actions.group_breakers[group], self.group_ders[group]
-        output = np.asarray(result.der_kw)[d] / np.maximum(self.grid.der_kw_cap[d], 1e-9)
-        extra = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
-                                self._available[d], np.nan_to_num(output),
-                                np.clip(np.nan_to_num(np.asarray(result.der_phase_loading)[d]), 0.0, 10.0)])  # a 0-kVA DER: inf
-        return torch.cat([status, torch.as_tensor(extra, dtype=torch.float32)])
+        d = self.group_ders[group]
+        output, phase = self._measure(result)
+        extra = np.concatenate([self._fixed[group], output[d], phase[d]])
+        return torch.cat([status, torch.from_numpy(extra.astype(np.float32))])

@@ -138,16 +138,19 @@ class PowerFlow:
 
         # Islands, their reference unit and their PQ share.
         island_of, members, reference = self._energized_islands(state)
-        energized_sections = set(np.flatnonzero(np.isin(island_of, list(members))).tolist())
+        refs = set(reference.values())
+        live = np.zeros(self.n_sections + 1, dtype=bool)  # per island label, then False for "no section"
+        live[list(members)] = True
+        energized = live[np.append(island_of, self.n_sections)]  # per section, then False (index -1)
         for i, d in enumerate(self.spec.ders):
             if self._gfm[i]:
-                on = i in reference.values()
+                on = i in refs
                 if self._applied_gfm.get(d.name) != on:
                     self._switch(f"line.{d.name}_gfm", on)
                     self._applied_gfm[d.name] = on
 
         load_island = island_of[self.load_section]
-        load_on = np.isin(load_island, list(members))
+        load_on = energized[self.load_section]
         p_target = np.zeros(len(self.der_names))
         q_target = np.zeros(len(self.der_names))
         for k, ders in members.items():
@@ -160,7 +163,7 @@ class PowerFlow:
         converged = True
         for _ in range(DISPATCH_ROUNDS):
             for i, name in enumerate(self.der_names):
-                if i in reference.values():
+                if i in refs:
                     p, q = 0.0, 0.0
                 else:
                     p, q = p_target[i], q_target[i]
@@ -183,7 +186,7 @@ class PowerFlow:
                 p_target[ders], q_target[ders] = p_want, q_want
             if done:
                 break
-        self._last_solve = (state, self._read(state, converged, load_on, energized_sections, p_out, q_out, reference))
+        self._last_solve = (state, self._read(state, converged, load_on, energized, p_out, q_out, reference))
         return self._last_solve[1]
 
     def _shares(self, ders: list[int]) -> np.ndarray:
@@ -227,7 +230,7 @@ class PowerFlow:
                 out[mask] = (pct_norm if mode == "normal" else pct_norm * self._emerg_per_norm)[mask]
         return out
 
-    def _read(self, state, converged, load_on, energized_sections, p_out, q_out, reference) -> GridResult:
+    def _read(self, state, converged, load_on, energized, p_out, q_out, reference) -> GridResult:
         dss, lim = self.dss, self.spec.limits
         weighted = float((self.load_rated_kw * self.load_weight)[load_on].sum())
         rated = float(self.load_rated_kw[load_on].sum())
@@ -237,7 +240,7 @@ class PowerFlow:
             return GridResult(state, False, False, ("convergence",), nan, weighted, rated, nan,
                               tuple(p_out), tuple(q_out), (nan,) * len(p_out), nan, nan, nan, nan, names)
         vmag = np.asarray(dss.Circuit.AllBusMagPu())
-        on = np.isin(self._node_section, list(energized_sections))
+        on = energized[self._node_section]  # per node (a node outside every section: False)
         v = vmag[on]
         v_min = float(v.min()) if v.size else 1.0
         v_max = float(v.max()) if v.size else 1.0

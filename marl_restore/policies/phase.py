@@ -51,7 +51,8 @@ class PhaseScreen:
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
         self.layout = OwnLayout(env)
-        self._live: tuple = (None, None)
+        self._live: tuple = (None, None)  # (state, its islands)
+        self._units: tuple = (None, None)  # (state, per own DER: its reference phasors or None)
         self.refresh()
 
     @staticmethod
@@ -63,7 +64,7 @@ class PhaseScreen:
         kw = self._section_kw(self.env.grid)
         scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
         self.demand = self.flows * scale[:, None]
-        self._live = (None, None)
+        self._live = self._units = (None, None)
 
     def reset(self) -> None:
         self.refresh()  # execute() resets at the start of every restoration, after set_scenario
@@ -86,7 +87,13 @@ class PhaseScreen:
     def overloads(self, group: str, observation: torch.Tensor) -> set[int]:
         """The close actions of ``group`` its own measurements say would overload one of its phases."""
         env, result = self.env, self.env.observer.result
-        references = [(d, x) for d in env.observer.group_ders[group] if (x := self._reference(result, d)) is not None]
+        if self._units[0] != result.state:  # what each inverter measures changes only with the state
+            self._units = (result.state, {})
+        units = self._units[1]
+        for d in env.observer.group_ders[group]:
+            if d not in units:
+                units[d] = self._reference(result, d)
+        references = [(d, units[d]) for d in env.observer.group_ders[group] if units[d] is not None]
         if not references:
             return set()
         grid, n = env.grid, len(env.group_breakers[group])

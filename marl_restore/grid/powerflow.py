@@ -170,7 +170,7 @@ class PowerFlow:
                 dss.Generators.Name(name)
                 dss.Generators.kW(p)
                 dss.Generators.kvar(q)
-            dss.Solution.Solve()
+            dss.Solution.SolveNoControl()  # controlmode=off: the control loop has nothing to do
             converged = bool(dss.Solution.Converged())
             p_out, q_out = self._der_outputs(reference)
             if not converged or not np.all(np.isfinite(p_out)):

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ISLANDS_MEMO = 4096  # states whose islands are remembered (then forgotten at once)
+
 
 class Topology:
     """Mixed into :class:`marl_restore.grid.circuit.Circuit`, whose section facts it reads
@@ -38,8 +40,19 @@ class Topology:
 
     def _energized_islands(self, state) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
         """Island label per section; per island with a grid-forming DER, its DERs and reference unit
-        (the largest grid-forming one). Islands without one stay dead."""
+        (the largest grid-forming one). Islands without one stay dead. Remembered per state (a pure
+        function of it; execution and the screens ask for the same states again and again)."""
+        key = tuple(int(s) for s in state)
+        memo = self.__dict__.setdefault("_islands_memo", {})
+        if key not in memo:
+            if len(memo) >= ISLANDS_MEMO:
+                memo.clear()
+            memo[key] = self._islands_of(key)
+        return memo[key]
+
+    def _islands_of(self, state: tuple[int, ...]) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
         island_of = self._island_labels(state)
+        island_of.setflags(write=False)  # shared by every caller of the same state
         members, reference = {}, {}
         for i, k in enumerate(island_of[self.der_section].tolist()):
             members.setdefault(k, []).append(i)

@@ -139,11 +139,12 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
     groups, limit = env.group_names, env.horizon * len(env.group_names)
     banned = {g: never(g, state) for g in groups}
     rejected, decide, asks, quiet, turn = 0, 0.0, 0, 0, 0
+    full = torch.tensor(state)
     while quiet < len(groups) and asks < limit:
         g = groups[turn % len(groups)]
         turn += 1
         tick = time.perf_counter()
-        action = fill(g, env.observer(g, torch.tensor(state), current), banned[g])
+        action = fill(g, env.observer(g, full, current), banned[g])
         decide += time.perf_counter() - tick
         actions = {h: action if h == g else env.actions.stay(h, state) for h in groups}
         before, nxt = state, env.joint_next_state(actions, state)
@@ -153,9 +154,9 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         asks += 1
         result = check(nxt, current)
         if result.feasible:
-            state, current, quiet = nxt, result, 0
+            state, current, quiet, full = nxt, result, 0, torch.tensor(nxt)
             if hasattr(fill, "observe"):  # the mover measures its own DERs after its close
-                fill.observe(g, env.observer(g, torch.tensor(state), current))
+                fill.observe(g, env.observer(g, full, current))
             banned = {h: banned[h] | never(h, state) for h in groups}
         else:
             rejected += 1

@@ -51,7 +51,7 @@ class PhaseScreen:
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
         self.layout = OwnLayout(env)
-        self._live: tuple = (None, None)  # (state, its islands)
+        self._live: tuple = (None, None)  # (state, its energized sections)
         self._units: tuple = (None, None)  # (state, per own DER: its reference phasors or None)
         self.refresh()
 
@@ -99,11 +99,10 @@ class PhaseScreen:
         grid, n = env.grid, len(env.group_breakers[group])
         status = observation[:n].numpy() > 0.5
         if self._live[0] != result.state:  # a breaker's relay sees whether its line side is live
-            island_of, members, _ = grid._energized_islands(result.state)
-            self._live = (result.state, (island_of, members))
-        island_of, members = self._live[1]
+            self._live = (result.state, grid.energized_sections(result.state))
+        live = self._live[1]
         closes = [i for i, b in enumerate(env.group_breakers[group])
-                  if not status[i] and island_of[grid.breaker_sections[b][0]] in members]
+                  if not status[i] and grid.breaker_sections[b][0] in live]
         if not closes:
             return set()
         share = 0.0  # the reference's share of the balanced part: own available kW over the island's (a lower bound)

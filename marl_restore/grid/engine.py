@@ -49,7 +49,6 @@ class RestorationGrid(PowerFlow, Circuit):
         self._applied = [None] * len(self.breaker_names)
         self._applied_gfm: dict[str, bool] = {}
         self.scenario, self.forbidden = Scenario(), frozenset()
-        self._live: tuple = (None, set())  # (scenario key, state): its energized sections
         # Two cache levels, both keyed by the scenario too: breaker state -> result, and the solve per
         # electrically distinct state.
         self._solve_cached = functools.lru_cache(maxsize=cache_size)(lambda key, s: self._solve(s))
@@ -149,10 +148,7 @@ class RestorationGrid(PowerFlow, Circuit):
     def _switches_dead_only(self, before: tuple[int, ...], after: tuple[int, ...]) -> bool:
         """Every breaker switched from ``before`` to ``after`` has both ends dead in ``before`` (merging
         or splitting dead islands leaves them dead: ``canonical`` is unchanged)."""
-        key = (self.scenario.key, before)
-        if self._live[0] != key:
-            self._live = (key, self.energized_sections(before))
-        live = self._live[1]
+        live = self.energized_sections(before)
         return all(a not in live and b not in live
                    for (a, b), x, y in zip(self._breaker_ends, before, after) if x != y)
 

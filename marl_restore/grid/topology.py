@@ -40,34 +40,35 @@ class Topology:
 
     def _energized_islands(self, state) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
         """Island label per section; per island with a grid-forming DER, its DERs and reference unit
-        (the largest grid-forming one). Islands without one stay dead. Remembered per state (a pure
+        (the largest grid-forming one). Islands without one stay dead."""
+        return self._islands_of(state)[:3]
+
+    def energized_sections(self, state) -> frozenset[int]:
+        """Sections in an island with a grid-forming DER."""
+        return self._islands_of(state)[3]
+
+    def _islands_of(self, state) -> tuple:
+        """``_energized_islands`` and ``energized_sections`` of ``state``, remembered per state (a pure
         function of it; execution and the screens ask for the same states again and again)."""
         key = tuple(int(s) for s in state)
         memo = self.__dict__.setdefault("_islands_memo", {})
         if key not in memo:
             if len(memo) >= ISLANDS_MEMO:
                 memo.clear()
-            memo[key] = self._islands_of(key)
+            island_of = self._island_labels(key)
+            island_of.setflags(write=False)  # shared by every caller of the same state
+            members, reference = {}, {}
+            for i, k in enumerate(island_of[self.der_section].tolist()):
+                members.setdefault(k, []).append(i)
+            for k in list(members):
+                gfm = [i for i in members[k] if self._gfm[i]]
+                if gfm:
+                    reference[k] = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
+                else:
+                    del members[k]
+            live = frozenset(np.flatnonzero(np.isin(island_of, list(members))).tolist())
+            memo[key] = (island_of, members, reference, live)
         return memo[key]
-
-    def _islands_of(self, state: tuple[int, ...]) -> tuple[np.ndarray, dict[int, list[int]], dict[int, int]]:
-        island_of = self._island_labels(state)
-        island_of.setflags(write=False)  # shared by every caller of the same state
-        members, reference = {}, {}
-        for i, k in enumerate(island_of[self.der_section].tolist()):
-            members.setdefault(k, []).append(i)
-        for k in list(members):
-            gfm = [i for i in members[k] if self._gfm[i]]
-            if gfm:
-                reference[k] = max(gfm, key=lambda i: (self.der_kva_cap[i], -i))
-            else:
-                del members[k]
-        return island_of, members, reference
-
-    def energized_sections(self, state) -> set[int]:
-        """Sections in an island with a grid-forming DER."""
-        island_of, members, _ = self._energized_islands(state)
-        return set(np.flatnonzero(np.isin(island_of, list(members))).tolist())
 
     def canonical(self, state) -> tuple[int, ...]:
         """The same power flow with every closed breaker outside an energized island shown open.

@@ -51,7 +51,6 @@ class PhaseScreen:
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
         self.layout = OwnLayout(env)
-        self._live: tuple = (None, None)  # (state, its energized sections)
         self._units: tuple = (None, None)  # (state, per own DER: its reference phasors or None)
         self.refresh()
 
@@ -64,7 +63,7 @@ class PhaseScreen:
         kw = self._section_kw(self.env.grid)
         scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
         self.demand = self.flows * scale[:, None]
-        self._live = self._units = (None, None)
+        self._units = (None, None)
 
     def reset(self) -> None:
         self.refresh()  # execute() resets at the start of every restoration, after set_scenario
@@ -98,9 +97,7 @@ class PhaseScreen:
             return set()
         grid, n = env.grid, len(env.group_breakers[group])
         status = observation[:n].numpy() > 0.5
-        if self._live[0] != result.state:  # a breaker's relay sees whether its line side is live
-            self._live = (result.state, grid.energized_sections(result.state))
-        live = self._live[1]
+        live = grid.energized_sections(result.state)  # a breaker's relay sees whether its line side is live
         closes = [i for i, b in enumerate(env.group_breakers[group])
                   if not status[i] and grid.breaker_sections[b][0] in live]
         if not closes:

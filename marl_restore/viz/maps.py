@@ -44,18 +44,10 @@ def section_microgrid(grid: RestorationGrid) -> dict[int, int]:
     return owner
 
 
-def _energized_sections(grid: RestorationGrid, state) -> set[int]:
-    energized: set[int] = set()
-    for isl in grid.islands(state):
-        if any(s in isl for i, s in enumerate(grid.der_section) if grid.der_grid_forming[i]):
-            energized |= isl
-    return energized
-
-
 def _draw_lines(ax, grid, pos, mg_of_bus, state, big: bool) -> None:
     """Every series element as a segment in its microgrid's colour; the energized part bold."""
     colours = plt.get_cmap("tab10").colors
-    energized = _energized_sections(grid, state) if state is not None else set()
+    energized = grid.energized_sections(state) if state is not None else set()
     segments, seg_colour, seg_width = [], [], []
     for u, v in grid.graph.edges:
         if u not in pos or v not in pos:

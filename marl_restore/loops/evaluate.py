@@ -4,7 +4,7 @@
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
 ``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
-logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized) or ``milp`` (the
+logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock) or ``milp`` (the
 per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
 distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
 power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
@@ -33,7 +33,7 @@ from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
-from ..policies import GREEDY_PLANS, GreedyLocal, LearnedPolicy, execute, execute_plan, greedy_plan
+from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import screened
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
@@ -43,7 +43,7 @@ from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
-BASELINES = (*GREEDY_PLANS, "greedy_local", "milp")
+BASELINES = (*GREEDY_PLANS, "greedy_local", "greedy_local_clock", "milp")
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
@@ -65,6 +65,12 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if source == "greedy_local":
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         return source, lambda: execute(env, GreedyLocal(env)), None
+    if source == "greedy_local_clock":  # the clock, then the priority completion; own-phase screen with per-phase limits
+        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
+        per_phase = grid.spec.limits.der_rating == "per_phase"
+        clock = phase_screened(env, GreedyLocalClock(env), per_phase)
+        fill = phase_screened(env, screened(env, GreedyLocal(env), True, priority=True), per_phase)
+        return source, lambda: execute(env, clock, fill=fill, turns=True), None
     if not source:
         raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")
     with store_calls(cfg.tracking.timeout):

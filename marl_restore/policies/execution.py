@@ -25,7 +25,9 @@ for nothing, or after ``env.horizon`` x agents asks. Each agent can tell that ev
 its own observation: in a networked island every energized load changes every DER's output fraction.
 With ``turns``, the policy itself runs that way from the post-outage state (no joint actions, so no
 conflicts between agents), then ``fill`` if any. A ``fill`` with memory (:class:`marl_restore.policies.budget.LocalBudget`) is reset at the start and,
-after each of its executed closes, shown the mover's own observation (``observe``).
+after each of its executed closes, shown the mover's own observation (``observe``); one that remembers
+its refusals is told of each (``refused``); one on a shared clock
+(:class:`marl_restore.policies.greedy.GreedyLocalClock`) takes turns once per stage of its schedule.
 
 Centralized plans (:func:`execute_plan`): a list of breaker states, each checked the same way.
 """
@@ -119,7 +121,7 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
                         waiting.add(g)
         sequence.append(_step(env, step, actions, before, result, current))
     for stage in ([choose] if turns else []) + ([fill] if fill is not None else []):
-        state, current, more, decide_stage = _fill(env, stage, state, current, check, never, sequence)
+        state, current, more, decide_stage = _stages(env, stage, state, current, check, never, sequence)
         rejected, decide = rejected + more, decide + decide_stage
     return _record(grid, state, current, sequence, rejected, time.perf_counter() - start, decide)
 
@@ -132,6 +134,20 @@ def _step(env, step: int, actions: dict, before, result, current) -> dict:
             "executed": result.feasible, "violations": list(result.violations),
             "restored_kw": current.restored_kw, "restored_weighted": current.restored_weighted,
             "restored_rated_kw": current.restored_rated_kw}
+
+
+def _stages(env, fill: Choose, state, current, check, never, sequence: list) -> tuple:
+    """``_fill`` once, or once per stage of ``fill``'s shared clock (``fill.clock``: a schedule whose
+    ``stage`` every agent counts, e.g. :class:`marl_restore.policies.greedy.GreedyLocalClock`)."""
+    clock = getattr(fill, "clock", None)
+    if clock is None:
+        return _fill(env, fill, state, current, check, never, sequence)
+    rejected, decide = 0, 0.0
+    for k in range(len(clock.schedule)):
+        clock.stage = k
+        state, current, more, decide_stage = _fill(env, fill, state, current, check, never, sequence)
+        rejected, decide = rejected + more, decide + decide_stage
+    return state, current, rejected, decide
 
 
 def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tuple:
@@ -161,6 +177,7 @@ def _fill(env, fill: Choose, state, current, check, never, sequence: list) -> tu
         else:
             rejected += 1
             banned[g].add(action)
+            getattr(fill, "refused", lambda g, a: None)(g, action)  # a policy that remembers its refusals
         sequence.append(_step(env, len(sequence) + 1, actions, before, result, current))
     return state, current, rejected, decide
 

@@ -149,9 +149,74 @@ class GreedyLocal:
                 continue
             kw = sum(demand[j] for j in path)
             gain = sum(demand[j] * weight[j] for j in path)
-            if gain <= 0:
+            if gain <= 0 or not self._accepts(group, kw, gain):
                 continue
             key = (gain / kw if kw > 0 else float("inf"), gain, -len(path))
             if best is None or key > best[0]:
                 best = (key, first)
         return 2 * best[1] if best else self.env.actions.idle(group, bool(status[0]))
+
+    def _accepts(self, group: str, kw: float, gain: float) -> bool:
+        """Whether a move of ``kw`` and weighted ``gain`` (observed units) may be asked for: any."""
+        return True
+
+
+# The shared clock of ``GreedyLocalClock``: weight-per-kW levels (as the spec weighs load: critical 10,
+# drawn priorities 2-5, ordinary 1), and within each level weighted-gain thresholds from CLOCK_TOP_KW
+# down by CLOCK_RATIO while at least CLOCK_FLOOR_KW, then 0.
+CLOCK_LEVELS = (10.0, 5.0, 3.0, 2.0, 1.5, 1.2, 1.01, 0.99)
+CLOCK_TOP_KW, CLOCK_RATIO, CLOCK_FLOOR_KW = 2000.0, 0.7, 1.0
+CLOCK_BACKOFF = 4  # a close refused for the n-th time is asked again CLOCK_BACKOFF ** n stages later
+
+
+class GreedyLocalClock(GreedyLocal):
+    """``greedy_local`` on a shared clock: the decentralized rule, ordered almost as the centralized
+    per-kW greedy orders its moves. The agents take turns through a fixed schedule of stages that every
+    agent knows (a step clock, no messages); at each stage the agent whose turn it is asks for its best
+    own move (the ``greedy_local`` rule) whose weighted gain per kW is at least the stage's level and,
+    below the level before it, whose weighted gain in kW is at least the stage's threshold. A stage ends
+    when a whole round asks for nothing. A refused close is asked again only ``backoff ** n`` stages
+    after its n-th refusal: a close refused on a phase limit can fit later, once load on the other
+    phases has moved the reference unit's currents. Everything it reads is in the agent's ``local``
+    observation, its microgrid's fixed layout and DER rating, and its own refusals."""
+
+    def __init__(self, env, backoff: int = CLOCK_BACKOFF):
+        super().__init__(env)
+        gains, g = [], CLOCK_TOP_KW
+        while g >= CLOCK_FLOOR_KW:
+            gains.append(g)
+            g *= CLOCK_RATIO
+        gains.append(0.0)
+        self.schedule, upper = [], float("inf")
+        for level in CLOCK_LEVELS:
+            self.schedule += [(level, upper, gain) for gain in gains]
+            upper = level
+        self.backoff = backoff
+        self.scale = env.observer.weight_scale  # observed weights are over it
+        self.rating = {g: float(env.grid.base_der_kw[d].sum()) for g, d in env.observer.group_ders.items()}
+        self.reset()
+
+    @property
+    def clock(self) -> "GreedyLocalClock":
+        return self
+
+    def reset(self) -> None:
+        """A new restoration: the first stage, no refusals."""
+        self.stage = 0
+        self.refusals: dict[tuple[str, int], tuple[int, int]] = {}  # (group, action) -> (refusals, stage asked again)
+
+    def refused(self, group: str, action: int) -> None:
+        count = self.refusals.get((group, action), (0, 0))[0] + 1
+        self.refusals[group, action] = (count, self.stage + self.backoff ** count)
+
+    def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
+        mine = {(a, again) for (g, a), (_, again) in self.refusals.items() if g == group}
+        banned = (banned - {a for a, _ in mine}) | {a for a, again in mine if again > self.stage}
+        return super().__call__(group, observation, banned)
+
+    def _accepts(self, group: str, kw: float, gain: float) -> bool:
+        """The stage's thresholds: weight per kW at least its level, and below the level before it a
+        weighted gain of at least its threshold (in kW, through the agent's DER rating)."""
+        level, upper, least = self.schedule[self.stage]
+        per_kw = gain / kw * self.scale if kw > 0 else float("inf")
+        return per_kw >= level and (per_kw >= upper or gain * self.scale * self.rating[group] >= least)

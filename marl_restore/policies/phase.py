@@ -72,6 +72,14 @@ class PhaseScreen:
     def observe(self, group: str, observation: torch.Tensor) -> None:
         getattr(self.choose, "observe", lambda g, o: None)(group, observation)
 
+    def refused(self, group: str, action: int) -> None:
+        getattr(self.choose, "refused", lambda g, a: None)(group, action)
+
+    @property
+    def clock(self):
+        """The screened policy's shared clock, if it runs on one."""
+        return getattr(self.choose, "clock", None)
+
     def _reference(self, result, d: int):
         """(phase voltages, injected currents) of DER ``d`` when it carries its island's unbalance, else None."""
         if not result.der_phase_volts or len(result.der_phase_volts[d]) < 6:

@@ -1,7 +1,9 @@
-"""Baselines on the real OpenDSS cases: the look-ahead greedy."""
+"""Baselines on the real OpenDSS cases: the look-ahead greedy, and the decentralized greedy on a shared clock."""
 
+import torch
 
-from marl_restore.policies import greedy_plan
+from marl_restore.env import RestorationEnv
+from marl_restore.policies import GreedyLocalClock, greedy_plan
 from marl_restore.grid import RestorationGrid
 from marl_restore.optimum import enumerate_optimum
 
@@ -59,3 +61,28 @@ def test_greedy_multi_keeps_its_best_ranking_and_checks_every_state(shared_grid)
         assert sum(a != b for a, b in zip(state, previous)) == 1 and grid.evaluate_fresh(state).feasible
         previous = state
     assert list(previous) == plan["state"]
+
+
+def test_the_clock_asks_a_refused_close_again_only_after_its_backoff():
+    """GreedyLocalClock: its stages order moves by weight per kW, then weighted gain; a close refused
+    at stage s is held until stage s + backoff (execution's own ban is lifted), then asked again; a
+    second refusal holds it backoff**2 stages."""
+    env = RestorationEnv("ieee13", observation="local")
+    grid, clock = env.grid, GreedyLocalClock(env, backoff=4)
+    levels = [level for level, _, _ in clock.schedule]
+    assert levels == sorted(levels, reverse=True) and clock.schedule[-1][2] == 0.0
+    group, state = env.group_names[0], grid.post_outage_state
+    observation = env.observer(group, torch.tensor(state), grid.evaluate(state))
+    clock.schedule = [(0.0, float("inf"), 0.0)] * 40  # every stage accepts every move
+    first = clock(group, observation, set())
+    assert env.actions.changes(group, first, state)
+    clock.stage = 10
+    clock.refused(group, first)
+    for stage, held in ((11, True), (13, True), (14, False)):
+        clock.stage = stage
+        assert (clock(group, observation, {first}) != first) == held, stage
+    clock.refused(group, first)  # the second refusal, at stage 14: held 16 stages
+    clock.stage = 29
+    assert clock(group, observation, set()) != first
+    clock.stage = 30
+    assert clock(group, observation, set()) == first

@@ -15,7 +15,7 @@ defaults:
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
-policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_multi, greedy_local, greedy_local_clock or milp
+policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_multi, greedy_local, greedy_local_clock, greedy_island_clock or milp
 fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
                      #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
                      #   greedy_local_budget = the same, skipping closes the island's loading says will not fit

@@ -70,6 +70,11 @@ class Topology:
             memo[key] = (island_of, members, reference, live)
         return memo[key]
 
+    def island_ders(self, state, der: int) -> list[int]:
+        """The DERs of the energized island that holds DER ``der`` in ``state`` (empty when it is dead)."""
+        island_of, members, _ = self._energized_islands(state)
+        return list(members.get(int(island_of[self.der_section[der]]), []))
+
     def canonical(self, state) -> tuple[int, ...]:
         """The same power flow with every closed breaker outside an energized island shown open.
 

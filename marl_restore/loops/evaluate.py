@@ -4,7 +4,8 @@
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
 ``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
-logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock) or ``milp`` (the
+logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock), ``greedy_island_clock`` (that clock with its island's
+broadcast budget and reference phasors: not decentralized, the value of sharing them) or ``milp`` (the
 per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
 distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
 power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
@@ -34,7 +35,7 @@ from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima, optimum_from_config
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
-from ..policies.budget import screened
+from ..policies.budget import LocalBudget, screened
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
 from ..results import run_dir
@@ -43,7 +44,7 @@ from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
-BASELINES = (*GREEDY_PLANS, "greedy_local", "greedy_local_clock", "milp")
+BASELINES = (*GREEDY_PLANS, "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
@@ -70,6 +71,12 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         per_phase = grid.spec.limits.der_rating == "per_phase"
         clock = phase_screened(env, GreedyLocalClock(env), per_phase)
         fill = phase_screened(env, screened(env, GreedyLocal(env), True, priority=True), per_phase)
+        return source, lambda: execute(env, clock, fill=fill, turns=True), None
+    if source == "greedy_island_clock":  # the clock and a completion behind the island's broadcast budget and phases
+        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
+        per_phase = grid.spec.limits.der_rating == "per_phase"
+        clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
+                       for rule in (GreedyLocalClock(env), GreedyLocal(env)))
         return source, lambda: execute(env, clock, fill=fill, turns=True), None
     if not source:
         raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")

@@ -1,5 +1,5 @@
 """Policies that restore a scenario, all executed and checked the same way (:mod:`.execution`): the
-learned decentralized agents, the decentralized ``greedy_local`` baseline (and ``greedy_local_clock``, the same on a shared clock), the centralized look-ahead
+learned decentralized agents, the decentralized ``greedy_local`` baseline (and ``greedy_local_clock``, the same on a shared clock; ``greedy_island_clock``, that clock reading its island's broadcast), the centralized look-ahead
 ``greedy`` (and ``greedy_multi``, its best of three rankings) and the per-scenario optimum (``milp``) as switching plans."""
 
 from .execution import execute, execute_plan

@@ -20,6 +20,11 @@ drawn by the scenario) is asked for even when the bound says it will not fit. Th
 bound, and an agent that has energized nothing itself can vouch for little beyond its own DERs, so
 the plain screen keeps a small microgrid's critical section dark while the large ones fill the shared
 budget with ordinary load; asking costs at worst one refused check.
+
+With ``island`` (``policy=greedy_island_clock``) the agent is not on its own measurements alone: it reads
+its island's available kW as the island's DERs would broadcast it (one number per island, the sum
+over every microgrid joined to its own), so the bound is exact, and ``ISLAND_MARGIN`` replaces
+``margin`` (an exact budget held back by 5 % keeps a close that fits within 1 % dark).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from .execution import Choose
 
 MARGIN = 0.05  # losses and voltage-dependent loads, over the rated demand a close energizes
 RISE = 0.003  # the smallest rise of the output fraction an estimate is taken from
+ISLAND_MARGIN = 0.0  # with the island's broadcast: losses are left to the execution check
 
 
 class OwnLayout:
@@ -59,10 +65,11 @@ class OwnLayout:
 class LocalBudget:
     """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
 
-    def __init__(self, env, choose: Choose, margin: float = MARGIN, priority: bool = False):
+    def __init__(self, env, choose: Choose, margin: float = MARGIN, priority: bool = False, island: bool = False):
         if env.observer.kind != "local":
             raise ValueError("local_budget reads the local observation: build the env with env.observation=local")
-        self.env, self.choose, self.margin, self.priority = env, choose, margin, priority
+        self.env, self.choose, self.priority, self.island = env, choose, priority, island
+        self.margin = ISLAND_MARGIN if island else margin
         self.base_weight = 1.0 / env.observer.weight_scale  # an ordinary load's weight, as observed
         grid = env.grid
         self.rating = {g: grid.base_der_kw[d] / max(float(grid.base_der_kw[d].sum()), 1e-9)
@@ -71,9 +78,18 @@ class LocalBudget:
         self.reset()
 
     def reset(self) -> None:
-        """A new restoration: forget the island estimates."""
+        """A new restoration: forget the island estimates (and the screened policy its memory)."""
         self.estimate: dict[str, float] = {}
         self.asked: dict[str, tuple[float, float]] = {}
+        getattr(self.choose, "reset", lambda: None)()
+
+    def refused(self, group: str, action: int) -> None:
+        getattr(self.choose, "refused", lambda g, a: None)(group, action)
+
+    @property
+    def clock(self):
+        """The screened policy's shared clock, if it runs on one."""
+        return getattr(self.choose, "clock", None)
 
     def _read(self, group: str, observation: torch.Tensor):
         n, m = len(self.env.group_breakers[group]), len(self.rating[group])
@@ -90,6 +106,8 @@ class LocalBudget:
         """(the agent's lower bound on its island's available kW, its own DERs' available kW), both over
         its DER rating."""
         n, status, demand, available, loading = self._read(group, observation)
+        if self.island:
+            return island_available(self.env, group), available
         on = [self._live(group, status, i) for i in range(n)]
         served = float(demand[on].sum())
         bound = max(available, served * (1 - self.margin) / loading if loading > 1e-6 else 0.0, self.estimate.get(group, 0.0))
@@ -125,6 +143,14 @@ class LocalBudget:
         loading = self._read(group, observation)[4]
         if kw > 0 and loading - before > RISE:
             self.estimate[group] = max(self.estimate.get(group, 0.0), kw / (loading - before))
+
+
+def island_available(env, group: str) -> float:
+    """The available kW of the island holding ``group``'s DERs (over the group's DER rating): what the
+    island's DERs broadcast. A group whose DERs are dead counts its own."""
+    grid, own = env.grid, env.observer.group_ders[group]
+    ders = (grid.island_ders(env.observer.result.state, own[0]) or own) if own else own
+    return float(grid.der_kw_cap[ders].sum()) / max(float(grid.base_der_kw[own].sum()), 1e-9)
 
 
 def screened(env, choose: Choose | None, on: bool, priority: bool = False) -> Choose | None:

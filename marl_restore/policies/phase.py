@@ -15,6 +15,10 @@ prediction on the optimistic side, so the screen then rarely holds back a close 
 The per-phase demand of each own section is fixed layout (which phase each load hangs on, measured at
 the section's boundary once with every breaker closed, scaled by the scenario's demand), as an
 operator knows the one-line diagram and the loads of the microgrid he runs.
+
+With ``island`` (``policy=greedy_island_clock``) the island's reference unit broadcasts its phasors and
+every DER its available kW: each agent screens its closes against the reference of its island,
+whichever microgrid runs it, with the reference's exact share of the balanced part.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carr
 class PhaseScreen:
     """``choose`` with the screen: the closes that would overload an own phase are added to its banned actions."""
 
-    def __init__(self, env, choose: Choose, bound=None):
+    def __init__(self, env, choose: Choose, bound=None, island: bool = False):
         """``bound``: a :class:`~marl_restore.policies.budget.LocalBudget` whose lower bound on the island's
         available kW gives the reference's share of a close's balanced part (default: ``choose`` if it
         is one; without one the share is taken as 0)."""
@@ -40,7 +44,7 @@ class PhaseScreen:
         if grid.spec.limits.der_rating != "per_phase":
             raise ConfigError("phase_screen: the case checks DER limits on total kVA (feeder.der_rating=total), "
                               "not per phase")
-        self.env, self.choose = env, choose
+        self.env, self.choose, self.island = env, choose, island
         self.bound = bound if bound is not None else (choose if hasattr(choose, "island_available") else None)
         scenario = grid.scenario
         grid.set_scenario(type(scenario)())
@@ -92,42 +96,54 @@ class PhaseScreen:
         return v, amps
 
     def overloads(self, group: str, observation: torch.Tensor) -> set[int]:
-        """The close actions of ``group`` its own measurements say would overload one of its phases."""
+        """The close actions of ``group`` its own measurements (with ``island``: its island's broadcast)
+        say would overload a reference unit's phase."""
         env, result = self.env, self.env.observer.result
+        grid, own = env.grid, env.observer.group_ders[group]
         if self._units[0] != result.state:  # what each inverter measures changes only with the state
             self._units = (result.state, {})
         units = self._units[1]
-        for d in env.observer.group_ders[group]:
+        ders = (grid.island_ders(result.state, own[0]) if own else []) if self.island else own
+        for d in ders:
             if d not in units:
                 units[d] = self._reference(result, d)
-        references = [(d, units[d]) for d in env.observer.group_ders[group] if units[d] is not None]
+        references = [(d, units[d]) for d in ders if units[d] is not None]
         if not references:
             return set()
-        grid, n = env.grid, len(env.group_breakers[group])
+        n = len(env.group_breakers[group])
         status = observation[:n].numpy() > 0.5
         live = grid.energized_sections(result.state)  # a breaker's relay sees whether its line side is live
         closes = [i for i, b in enumerate(env.group_breakers[group])
                   if not status[i] and grid.breaker_sections[b][0] in live]
         if not closes:
             return set()
-        share = 0.0  # the reference's share of the balanced part: own available kW over the island's (a lower bound)
-        if self.bound is not None:
-            island, own = self.bound.island_available(group, observation)
-            share = min(own / island, 1.0) if island > 0 else 0.0
         demand = self.demand[self.group_behind[group]]  # per own breaker's section and phase
         added = np.array([self.layout.energizes(group, status, demand, i) for i in closes])
-        unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
         over = set()
         tol = 1.0 + grid.spec.limits.der_tolerance
         for d, (v, amps) in references:
+            share = self._share(group, observation, d, ders)
+            unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
             after = np.abs(amps[None, :] + np.conj(unbalanced * 1000.0 / v[None, :])).max(axis=1)
             over |= {2 * i for i, a in zip(closes, after) if a > grid.der_rated_amps[d] * tol}
         return over
+
+    def _share(self, group: str, observation: torch.Tensor, d: int, ders: list[int]) -> float:
+        """Reference ``d``'s share of a close's balanced part: exact from the island's broadcast; else
+        own available kW over the budget screen's lower bound on the island's, or 0 without one."""
+        if self.island:
+            cap = self.env.grid.der_kw_cap
+            total = float(cap[ders].sum())
+            return float(cap[d]) / total if total > 0 else 0.0
+        if self.bound is None:
+            return 0.0
+        island, own = self.bound.island_available(group, observation)
+        return min(own / island, 1.0) if island > 0 else 0.0
 
     def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
         return self.choose(group, observation, banned | self.overloads(group, observation))
 
 
-def phase_screened(env, choose: Choose | None, on: bool, bound=None) -> Choose | None:
+def phase_screened(env, choose: Choose | None, on: bool, bound=None, island: bool = False) -> Choose | None:
     """``choose`` behind the own-phase screen when ``on`` (``None`` stays ``None``)."""
-    return PhaseScreen(env, choose, bound) if on and choose is not None else choose
+    return PhaseScreen(env, choose, bound, island) if on and choose is not None else choose

@@ -1,4 +1,5 @@
-"""Baselines on the real OpenDSS cases: the look-ahead greedy, and the decentralized greedy on a shared clock."""
+"""Baselines on the real OpenDSS cases: the look-ahead greedy, and the decentralized greedy on a shared clock
+(with and without its island's broadcast)."""
 
 import torch
 
@@ -86,3 +87,32 @@ def test_the_clock_asks_a_refused_close_again_only_after_its_backoff():
     assert clock(group, observation, set()) != first
     clock.stage = 30
     assert clock(group, observation, set()) == first
+
+
+def test_the_island_broadcast_gives_the_islands_budget_and_its_reference_units_phases():
+    """greedy_island_clock's screens: IEEE13 after cb634, all three PVs in one island. mg2 reads the
+    island's available kW (its own measurements vouch for less), and its phase screen holds back
+    cb675, which would overload a phase of mg1's reference unit: its own screen sees no reference of
+    its own, and the power flow refuses that close on a DER's phase."""
+    from marl_restore.policies import GreedyLocal
+    from marl_restore.policies.budget import LocalBudget
+    from marl_restore.policies.phase import PhaseScreen
+
+    env = RestorationEnv("ieee13", observation="local")
+    grid, names = env.grid, env.grid.breaker_names
+    state = tuple(int(n == "cb634") for n in names)
+    result = grid.evaluate(state)
+    assert result.feasible
+    island = grid.island_ders(state, 0)
+    assert sorted(island) == [0, 1, 2]
+    local, shared = LocalBudget(env, GreedyLocal(env)), LocalBudget(env, GreedyLocal(env), island=True)
+    observation = env.observer("mg2", torch.tensor(state), result)
+    rating = float(grid.base_der_kw[env.observer.group_ders["mg2"]].sum())
+    assert abs(shared.island_available("mg2", observation)[0] * rating - grid.der_kw_cap[island].sum()) < 1e-6
+    assert shared.island_available("mg2", observation)[0] > local.island_available("mg2", observation)[0]
+    cb675 = 2 * env.group_breakers["mg2"].index(names.index("cb675"))
+    assert PhaseScreen(env, GreedyLocal(env)).overloads("mg2", observation) == set()
+    assert PhaseScreen(env, GreedyLocal(env), island=True).overloads("mg2", observation) == {cb675}
+    closed = tuple(1 if n == "cb675" else s for n, s in zip(names, state))
+    refused = grid.evaluate(closed)
+    assert not refused.feasible and refused.violations == ("der_phase:pv1",)  # mg1's unit

@@ -34,7 +34,7 @@ def trained(tmp_path_factory):
     return tmp_path / "run"
 
 
-@pytest.mark.parametrize("policy", ["greedy", "greedy_multi", "milp", "greedy_local", "greedy_local_clock", "trained"])
+@pytest.mark.parametrize("policy", ["greedy", "greedy_multi", "milp", "greedy_local", "greedy_local_clock", "greedy_island_clock", "trained"])
 def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     source = str(trained) if policy == "trained" else policy

@@ -162,10 +162,12 @@ class GreedyLocal:
 
 
 # The shared clock of ``GreedyLocalClock``: weight-per-kW levels (as the spec weighs load: critical 10,
-# drawn priorities 2-5, ordinary 1), and within each level weighted-gain thresholds from CLOCK_TOP_KW
-# down by CLOCK_RATIO while at least CLOCK_FLOOR_KW, then 0.
+# drawn priorities 2-5, ordinary 1), and within each level weighted-gain thresholds from the case's largest
+# possible gain (every DER's rated kW at the largest weight) down by CLOCK_RATIO while at least
+# CLOCK_FLOOR_KW, then 0. (A fixed top of 2000 kW let IEEE13's 400-kW critical section go before its
+# 1300-kW one, which then no longer fit: 2.59 % mean gap against 0.30 %.)
 CLOCK_LEVELS = (10.0, 5.0, 3.0, 2.0, 1.5, 1.2, 1.01, 0.99)
-CLOCK_TOP_KW, CLOCK_RATIO, CLOCK_FLOOR_KW = 2000.0, 0.7, 1.0
+CLOCK_RATIO, CLOCK_FLOOR_KW = 0.7, 1.0
 CLOCK_BACKOFF = 4  # a close refused for the n-th time is asked again CLOCK_BACKOFF ** n stages later
 
 
@@ -178,11 +180,13 @@ class GreedyLocalClock(GreedyLocal):
     when a whole round asks for nothing. A refused close is asked again only ``backoff ** n`` stages
     after its n-th refusal: a close refused on a phase limit can fit later, once load on the other
     phases has moved the reference unit's currents. Everything it reads is in the agent's ``local``
-    observation, its microgrid's fixed layout and DER rating, and its own refusals."""
+    observation, its microgrid's fixed layout and DER rating, the case's DER rating and largest weight (the
+    top of the gain thresholds), and its own refusals."""
 
     def __init__(self, env, backoff: int = CLOCK_BACKOFF):
         super().__init__(env)
-        gains, g = [], CLOCK_TOP_KW
+        self.scale = env.observer.weight_scale  # observed weights are over it
+        gains, g = [], self.scale * float(env.grid.base_der_kw.sum())
         while g >= CLOCK_FLOOR_KW:
             gains.append(g)
             g *= CLOCK_RATIO
@@ -192,7 +196,6 @@ class GreedyLocalClock(GreedyLocal):
             self.schedule += [(level, upper, gain) for gain in gains]
             upper = level
         self.backoff = backoff
-        self.scale = env.observer.weight_scale  # observed weights are over it
         self.rating = {g: float(env.grid.base_der_kw[d].sum()) for g, d in env.observer.group_ders.items()}
         self.reset()
 

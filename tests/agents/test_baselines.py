@@ -116,3 +116,23 @@ def test_the_island_broadcast_gives_the_islands_budget_and_its_reference_units_p
     closed = tuple(1 if n == "cb675" else s for n, s in zip(names, state))
     refused = grid.evaluate(closed)
     assert not refused.feasible and refused.violations == ("der_phase:pv1",)  # mg1's unit
+
+
+def test_the_clock_takes_the_larger_of_two_critical_sections_first():
+    """IEEE13 test scenario 17: cb634 (378 kW) and cb671 (1327 kW) are both critical and do not fit
+    together. The clock's gain thresholds start at the case's largest possible gain, so its first
+    stage takes cb671, as greedy_multi does (a fixed top of 2000 kW took cb634 first: 63 % below)."""
+    from marl_restore.config import compose
+    from marl_restore.env import sampler
+    from marl_restore.grid.scenario import draw_scenario
+    from marl_restore.loops.evaluate import make_policy
+    from marl_restore.policies import greedy_multi_plan
+
+    cfg = compose(["feeder=ieee13", "scenario=random", "policy=greedy_local_clock"])
+    grid = RestorationGrid.from_config(cfg)
+    _, run, _ = make_policy(cfg, grid)
+    grid.set_scenario(draw_scenario(grid, sampler(cfg, "test", 0), 17))
+    result = run()
+    first = next(s for s in result["sequence"] if s["executed"])
+    assert list(first["actions"].values()).count("close cb671") == 1
+    assert result["restored_weighted"] >= 0.99 * greedy_multi_plan(grid)["restored_weighted"]

@@ -66,17 +66,15 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if source == "greedy_local":
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         return source, lambda: execute(env, GreedyLocal(env)), None
-    if source == "greedy_local_clock":  # the clock, then the priority completion; own-phase screen with per-phase limits
+    if source in ("greedy_local_clock", "greedy_island_clock"):  # the clock, then a completion; phase screens with per-phase limits
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         per_phase = grid.spec.limits.der_rating == "per_phase"
-        clock = phase_screened(env, GreedyLocalClock(env), per_phase)
-        fill = phase_screened(env, screened(env, GreedyLocal(env), True, priority=True), per_phase)
-        return source, lambda: execute(env, clock, fill=fill, turns=True), None
-    if source == "greedy_island_clock":  # the clock and a completion behind the island's broadcast budget and phases
-        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
-        per_phase = grid.spec.limits.der_rating == "per_phase"
-        clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
-                       for rule in (GreedyLocalClock(env), GreedyLocal(env)))
+        if source == "greedy_local_clock":  # own measurements: the own-phase screen, the priority completion
+            clock = phase_screened(env, GreedyLocalClock(env), per_phase)
+            fill = phase_screened(env, screened(env, GreedyLocal(env), True, priority=True), per_phase)
+        else:  # both behind the island's broadcast budget and reference phasors
+            clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
+                           for rule in (GreedyLocalClock(env), GreedyLocal(env)))
         return source, lambda: execute(env, clock, fill=fill, turns=True), None
     if not source:
         raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import torch
 
-from .execution import Choose
+from .execution import Choose, Screen
 
 MARGIN = 0.05  # losses and voltage-dependent loads, over the rated demand a close energizes
 RISE = 0.003  # the smallest rise of the output fraction an estimate is taken from
@@ -62,7 +62,7 @@ class OwnLayout:
         return total
 
 
-class LocalBudget:
+class LocalBudget(Screen):
     """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
 
     def __init__(self, env, choose: Choose, margin: float = MARGIN, priority: bool = False, island: bool = False):
@@ -82,14 +82,6 @@ class LocalBudget:
         self.estimate: dict[str, float] = {}
         self.asked: dict[str, tuple[float, float]] = {}
         getattr(self.choose, "reset", lambda: None)()
-
-    def refused(self, group: str, action: int) -> None:
-        getattr(self.choose, "refused", lambda g, a: None)(group, action)
-
-    @property
-    def clock(self):
-        """The screened policy's shared clock, if it runs on one."""
-        return getattr(self.choose, "clock", None)
 
     def _read(self, group: str, observation: torch.Tensor):
         n, m = len(self.env.group_breakers[group]), len(self.rating[group])

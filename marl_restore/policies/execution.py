@@ -42,6 +42,21 @@ import torch
 Choose = Callable[[str, torch.Tensor, set[int]], int]  # (group, observation, banned actions) -> action
 
 
+class Screen:
+    """A screen around a policy (``self.choose``): what execution tells the policy (its refusals) and
+    reads from it (a shared clock) passes through to it."""
+
+    choose: Choose
+
+    def refused(self, group: str, action: int) -> None:
+        getattr(self.choose, "refused", lambda g, a: None)(group, action)
+
+    @property
+    def clock(self):
+        """The screened policy's shared clock, if it runs on one."""
+        return getattr(self.choose, "clock", None)
+
+
 def _checker(grid, fresh: bool) -> Callable:
     """(state, the executed state's result) -> the check of ``state``: a fresh solve, except where the
     state only switches breakers between dead sections (the executed state's solve holds, no new

@@ -28,12 +28,12 @@ import torch
 
 from ..errors import ConfigError
 from .budget import OwnLayout
-from .execution import Choose
+from .execution import Choose, Screen
 
 UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carries its island's unbalance
 
 
-class PhaseScreen:
+class PhaseScreen(Screen):
     """``choose`` with the screen: the closes that would overload an own phase are added to its banned actions."""
 
     def __init__(self, env, choose: Choose, bound=None, island: bool = False):
@@ -75,14 +75,6 @@ class PhaseScreen:
 
     def observe(self, group: str, observation: torch.Tensor) -> None:
         getattr(self.choose, "observe", lambda g, o: None)(group, observation)
-
-    def refused(self, group: str, action: int) -> None:
-        getattr(self.choose, "refused", lambda g, a: None)(group, action)
-
-    @property
-    def clock(self):
-        """The screened policy's shared clock, if it runs on one."""
-        return getattr(self.choose, "clock", None)
 
     def _reference(self, result, d: int):
         """(phase voltages, injected currents) of DER ``d`` when it carries its island's unbalance, else None."""

@@ -157,4 +157,3 @@ def test_screened_fill_asks_less_in_vain_and_stays_safe():
             refused[name] += result["rejected"]
     env.grid.set_scenario(Scenario())
     assert refused["screened"] < refused["plain"]
-

@@ -113,20 +113,23 @@ class PhaseScreen(Screen):
         added = np.array([self.layout.energizes(group, status, demand, i) for i in closes])
         over = set()
         tol = 1.0 + grid.spec.limits.der_tolerance
+        own_share = None if self.island else self._own_share(group, observation)
         for d, (v, amps) in references:
-            share = self._share(group, observation, d, ders)
+            share = self._island_share(d, ders) if self.island else own_share
             unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
             after = np.abs(amps[None, :] + np.conj(unbalanced * 1000.0 / v[None, :])).max(axis=1)
             over |= {2 * i for i, a in zip(closes, after) if a > grid.der_rated_amps[d] * tol}
         return over
 
-    def _share(self, group: str, observation: torch.Tensor, d: int, ders: list[int]) -> float:
-        """Reference ``d``'s share of a close's balanced part: exact from the island's broadcast; else
-        own available kW over the budget screen's lower bound on the island's, or 0 without one."""
-        if self.island:
-            cap = self.env.grid.der_kw_cap
-            total = float(cap[ders].sum())
-            return float(cap[d]) / total if total > 0 else 0.0
+    def _island_share(self, d: int, ders: list[int]) -> float:
+        """Reference ``d``'s exact share of a close's balanced part, from the island's broadcast."""
+        cap = self.env.grid.der_kw_cap
+        total = float(cap[ders].sum())
+        return float(cap[d]) / total if total > 0 else 0.0
+
+    def _own_share(self, group: str, observation: torch.Tensor) -> float:
+        """An own reference's share of a close's balanced part: own available kW over the budget screen's
+        lower bound on the island's, or 0 without one."""
         if self.bound is None:
             return 0.0
         island, own = self.bound.island_available(group, observation)

@@ -8,7 +8,6 @@ so that no host is named here. Every file, and the project's case-fix copies, is
 from __future__ import annotations
 
 import hashlib
-import logging
 import os
 import shutil
 import subprocess
@@ -171,10 +170,3 @@ def ensure_feeder(feeder_dir: str, root: str | os.PathLike | None = None, *, ver
     if verify_files:
         verify(base, feeder_dir)
     return base / feeder_dir
-
-
-def fetch_task(cfg) -> dict:
-    """``task=fetch_feeders``: fetch (or verify) the feeder cache."""
-    root = fetch(feeder_root(cfg.feeders.root))
-    logging.getLogger(__name__).info(f"feeders ready and verified in {root}")
-    return {"task": "fetch_feeders", "root": str(root), "feeders": list(FEEDER_DIRS), "status": "complete"}

@@ -1,7 +1,7 @@
 """Collection across processes or machines (``collector.workers``, ``collector=ray``).
 
 ``workers: 1`` on ``local`` is the in-process TorchRL ``Collector`` with the selector (epsilon-greedy
-plus the joint repair) as the policy's last module: :func:`marl_restore.loops.train.make_learner`.
+plus the joint repair) as the policy's last module: :func:`marl_restore.loops.learner.make_learner`.
 Otherwise each worker builds its own env (own OpenDSS engine, own joint-validity oracle, scenario
 stream ``index, index + W, ...``) with the selector attached to it, so the repair runs where the env
 lives (:meth:`RestorationEnv._step`); the policy sent to the workers is the agents' stacked Q-network

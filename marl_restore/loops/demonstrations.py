@@ -33,7 +33,7 @@ def teacher_order(cfg: Config, grid) -> list[int]:
     if cfg.train.teacher in GREEDY_PLANS:
         states = [tuple(s) for s in GREEDY_PLANS[cfg.train.teacher](grid)["sequence"]]
     else:
-        from .evaluate import milp_plan
+        from ..optimum.plan import milp_plan
 
         states = [tuple(s["state"]) for s in milp_plan(cfg, grid)["sequence"] if s["executed"]]
     order, previous = [], grid.post_outage_state

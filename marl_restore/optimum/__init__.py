@@ -22,7 +22,7 @@ from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, opti
 from .enumerate import enumerate_optimum
 
 __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
-           "optimum_from_config", "optimum_summary", "optimum_task", "read_entry", "resolve_method", "solve_optimum",
+           "optimum_from_config", "optimum_summary", "read_entry", "resolve_method", "solve_optimum",
            "ScenarioOptima", "write_entry"]
 
 METHODS = ("auto", "enumeration", "milp")
@@ -182,17 +182,3 @@ def optimum_from_config(grid: RestorationGrid, cfg: Config) -> dict:
     """The optimum with the ``optimum`` config section's method and MILP options."""
     opt = cfg.optimum
     return solve_optimum(grid, opt.max_enumeration_states, opt.cache, opt.method, dataclasses.asdict(opt.milp))
-
-
-def optimum_task(cfg: Config) -> dict:
-    grid = RestorationGrid.from_config(cfg)
-    summary = plain(optimum_from_config(grid, cfg))
-    s = summary
-    bound = f", bound {s['upper_bound_weighted']:.1f}" if s["method"] == "milp" else ""
-    rounds = f", {s['milp_rounds']} MILP round(s)" if s.get("milp_rounds") else ""
-    print(f"{grid.spec.name} ({grid.spec.coupling}, {s['der_rating']}) {s['status']} by {s['method']}: "
-          f"{s['restored_weighted']:.1f} weighted of {s['controllable_weighted']:.1f} | {s['optimum_rated_kw']:.1f} kW "
-          f"rated ({s['restored_kw']:.1f} kW served of {s['available_kw']:.0f} kW DER; {s['critical_kw']:.0f} kW "
-          f"critical){bound}{rounds}, closed: {', '.join(s['closed_breakers']) or 'none'}"
-          f"{' (from the cache)' if s['cached'] else ''}")
-    return {"task": "optimum", **summary}

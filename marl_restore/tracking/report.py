@@ -23,7 +23,6 @@ import functools
 import hashlib
 import json
 import logging
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,9 +30,8 @@ from mlflow.tracking import MlflowClient
 
 from ..config import Config
 from ..errors import ConfigError
-from ..results import run_dir
 from . import table
-from .store import check_store, process_alive, store_calls, tracking_uri, uri_key
+from .store import check_store, process_alive, tracking_uri, uri_key
 
 log = logging.getLogger(__name__)
 
@@ -324,43 +322,3 @@ def flat(row: dict) -> dict:
         out[q] = s["mean"] if s else None
         out[f"{q}_sd"] = s["sd"] if s else None
     return out
-
-
-def report_task(cfg: Config) -> dict:
-    uri, client = open_store(cfg)
-    feeders = cfg.report.feeders
-    with store_calls(cfg.tracking.timeout):
-        runs, superseded = finished_runs(client, feeders)
-        if not runs:
-            raise ConfigError(f"{uri_key(cfg)}: the MLflow store {uri} holds no FINISHED training run in the "
-                              f"experiment(s) {', '.join(feeders)} (report.feeders)")
-        groups: dict[tuple[str, str], list[table.RunRecord]] = {}
-        for run in runs:
-            groups.setdefault((run.feeder, run.experiment), []).append(run)
-        rows = {key: table.summarize(*key, rs) for key, rs in groups.items()}
-        out = Path(cfg.report.dir) if cfg.report.dir else run_dir()
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix="marl_restore_report_") as tmp:
-            results = {r.run_id: run_results(client, r.run_id, Path(tmp)) for r in runs}
-            cases, figures, notes = build_cases(cfg, client, groups, results, Path(tmp), out)
-        pending = {k: [r for feeder in feeders for r in unfinished(client, feeder)[k]]
-                   for k in ("running", "stale", "elsewhere")}
-    notes += table.config_differences(groups)
-    if superseded:
-        notes.append(f"{superseded} older FINISHED run(s) of an experiment and seed left out (the latest counts)")
-    for key, text in (("running", "still running (process alive), not counted"),
-                      ("stale", "skipped: RUNNING but their process is gone (killed)"),
-                      ("elsewhere", "RUNNING on another host (cannot tell if alive), not counted")):
-        if pending[key]:
-            notes.append(f"{len(pending[key])} run(s) {text}: {', '.join(pending[key])}")
-    (out / "report.md").write_text(markdown(cfg, uri, runs, rows, cases, figures, notes))
-    write_csv(table.csv_rows(rows, runs, cases, feeders), out / "report.csv")
-    missing = [table.experiment_name(*c) for c in table.table1_cells(feeders) if (c[0], table.experiment_name(*c))
-               not in rows]
-    for note in notes:
-        log.info(note)
-    log.info(f"report: {out / 'report.md'} ({len(runs)} runs, {len(rows)} experiments, {len(missing)} of "
-             f"{4 * len(feeders)} Table I experiments missing, {len(figures)} figures)")
-    return {"task": "report", "tracking_uri": uri, "dir": str(out), "rows": [flat(r) for r in rows.values()],
-            "missing": missing, "cases": cases, "figures": [p.name for p in figures], **pending,
-            "status": "complete"}

@@ -125,7 +125,7 @@ def test_the_clock_takes_the_larger_of_two_critical_sections_first():
     from marl_restore.config import compose
     from marl_restore.env import sampler
     from marl_restore.grid.scenario import draw_scenario
-    from marl_restore.loops.evaluate import make_policy
+    from marl_restore.tasks.evaluate import make_policy
     from marl_restore.policies import greedy_multi_plan
 
     cfg = compose(["feeder=ieee13", "scenario=random", "policy=greedy_local_clock"])

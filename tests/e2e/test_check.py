@@ -10,7 +10,7 @@ from marl_restore.config import compose
 
 from marl_restore.errors import ConfigError
 from marl_restore.grid import RestorationGrid
-from marl_restore.loops.check import check_task, read_plan
+from marl_restore.tasks.check import check_task, read_plan
 
 
 def test_check_agrees_with_the_engine_on_random_states(tmp_path, shared_grid):

@@ -12,7 +12,7 @@ from marl_restore.agents.batched import BatchedDQN
 from marl_restore.config import compose
 from marl_restore.env import make_env
 from marl_restore.loops.collection import WorkerCollection, make_selector
-from marl_restore.loops.train import episodes_of, learn_from, make_learner, seed_everything
+from marl_restore.loops.learner import episodes_of, learn_from, make_learner, seed_everything
 
 KEYS = ["repair_rounds", "breaker_state", ("next", "reward"), ("next", "violation")]
 

@@ -12,7 +12,7 @@ from marl_restore.config import compose
 from marl_restore.env import RestorationEnv
 from marl_restore.errors import ConfigError
 from marl_restore.grid.scenario import ScenarioSampler, draw_scenario
-from marl_restore.loops.evaluate import evaluate_task
+from marl_restore.tasks.evaluate import evaluate_task
 from marl_restore.policies import GreedyLocal, execute
 
 RANDOM = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), priority_probability=0.2,

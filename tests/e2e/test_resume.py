@@ -15,7 +15,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-import marl_restore.loops.train as train_module
+import marl_restore.tasks.train as train_module
 from marl_restore.config import compose
 from marl_restore.errors import ConfigError
 from marl_restore.loops import checkpoint as ckpt

@@ -14,7 +14,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from marl_restore.config import compose
-from marl_restore.loops.evaluate import evaluate_task
+from marl_restore.tasks.evaluate import evaluate_task
 
 STARTUP_SECONDS = 180  # a cold server takes ~30 s on 2 busy cores
 

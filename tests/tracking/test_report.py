@@ -16,7 +16,7 @@ import pytest
 
 from marl_restore.config import compose
 from marl_restore.errors import ConfigError
-from marl_restore.tracking.report import report_task
+from marl_restore.tasks.report import report_task
 
 EXPERIMENTS = ("ieee13_masked", "ieee13_unmasked")
 

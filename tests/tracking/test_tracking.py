@@ -9,7 +9,7 @@ import sys
 
 from marl_restore.config import compose
 from marl_restore.tracking import Tracker
-from marl_restore.tracking.report import report_task
+from marl_restore.tasks.report import report_task
 
 
 def test_a_store_that_cannot_be_used_is_one_line_before_any_work(tmp_path):

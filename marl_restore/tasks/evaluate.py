@@ -22,7 +22,6 @@ import logging
 import csv
 import dataclasses
 import statistics
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +32,8 @@ from ..env import RestorationEnv, sampler
 from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
-from ..optimum import ScenarioOptima, optimum_from_config
+from ..optimum import ScenarioOptima
+from ..optimum.plan import milp_plan
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import LocalBudget, screened
 from ..policies.phase import phase_screened
@@ -103,27 +103,6 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     policy = phase_screened(env, LearnedPolicy(agents), cfg.phase_screen, budget)
     fill = phase_screened(env, fill, cfg.phase_screen)
     return "learned", lambda: execute(env, policy, fill=fill, turns=cfg.turns), run_id
-
-
-def milp_plan(cfg: Config, grid: RestorationGrid) -> dict:
-    """The scenario's optimum, executed breaker by breaker: a dead section's breakers close first, then
-    the head that energizes it, heads in an order that keeps every switched-to state feasible."""
-    start = time.perf_counter()
-    target = tuple(optimum_from_config(grid, cfg)["optimum_state"])
-    energized = grid.energized_sections(grid.post_outage_state)
-    heads = [b for b, (near, _) in enumerate(grid.breaker_sections) if target[b] and near in energized]
-    states, state = [], list(grid.post_outage_state)
-    for b, on in enumerate(target):  # the dead ones first: nothing changes electrically
-        if on and b not in heads:
-            state[b] = 1
-            states.append(tuple(state))
-    while heads:
-        ok = next((h for h in heads if grid.is_feasible(state[:h] + [1] + state[h + 1:])), None)
-        for h in ([ok] if ok is not None else list(heads)):  # none alone: the rest together, one step
-            state[h] = 1
-            heads.remove(h)
-        states.append(tuple(state))
-    return execute_plan(grid, states, decision_seconds=time.perf_counter() - start)
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:

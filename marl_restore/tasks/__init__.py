@@ -7,18 +7,17 @@ import logging
 
 from omegaconf import DictConfig
 
-from .config import typed
-from .errors import ConfigError
-from .results import write_results
+from ..config import typed
+from ..errors import ConfigError
+from ..results import write_results
 
 log = logging.getLogger(__name__)
 
 
-# task name -> "module:function" (imported when the task runs, so each task loads only its layers)
-TASKS = {"train": "loops.train:train_task", "evaluate": "loops.evaluate:evaluate_task",
-         "optimum": "optimum:optimum_task", "check": "loops.check:check_task",
-         "benchmark": "loops.benchmark:benchmark_task", "report": "tracking.report:report_task",
-         "feeder_map": "viz.maps:feeder_map_task", "fetch_feeders": "grid.feeders:fetch_task"}
+# task name -> its function in marl_restore.tasks.<name> (imported when the task runs: each loads only its layers)
+TASKS = {"train": "train_task", "evaluate": "evaluate_task", "optimum": "optimum_task", "check": "check_task",
+         "benchmark": "benchmark_task", "report": "report_task", "feeder_map": "feeder_map_task",
+         "fetch_feeders": "fetch_task"}
 
 
 def run_task(composed: DictConfig) -> dict:
@@ -27,11 +26,10 @@ def run_task(composed: DictConfig) -> dict:
     if cfg.task not in TASKS:
         raise ConfigError(f"task: unknown task '{cfg.task}' (one of {sorted(TASKS)})")
     if cfg.task in ("train", "evaluate"):
-        from .tracking import check_store
+        from ..tracking import check_store
 
         check_store(cfg)  # before any work, and before torch loads
-    module, function = TASKS[cfg.task].split(":")
-    results = getattr(importlib.import_module(f"marl_restore.{module}"), function)(cfg)
+    results = getattr(importlib.import_module(f"marl_restore.tasks.{cfg.task}"), TASKS[cfg.task])(cfg)
     path = write_results(results)
     log.info(f"results: {path}")
     return results

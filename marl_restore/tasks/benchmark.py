@@ -37,8 +37,8 @@ from ..grid.scenario import draw_scenario
 from ..policies import greedy_plan
 from ..policies import LearnedPolicy, execute
 from ..agents.batched import BatchedDQN
-from .collection import WorkerCollection
-from .train import learn_from, make_learner, seed_everything
+from ..loops.collection import WorkerCollection
+from ..loops.learner import learn_from, make_learner, seed_everything
 
 log = logging.getLogger(__name__)
 

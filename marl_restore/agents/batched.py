@@ -217,6 +217,30 @@ class BatchedDQN:
                     agent.target_updater.counter = self.counter
                 self._sync_adam(i, agent)
 
+    def reload(self) -> None:
+        """The agents' Q-networks, target networks, target-update counter and Adam state back into the stack
+        (a resumed run: the inverse of ``sync(full=True)``); the acting modules refreshed."""
+        with torch.no_grad():
+            for own, saved in zip(self.params, self._stack(lambda a: linear_layers(a.qnet))):
+                own.copy_(saved)
+            for own, saved in zip(self.target, self._stack(self._target_layers)):
+                own.copy_(saved)
+        self.counter = getattr(self.agents[0].target_updater, "counter", 0)
+        self.optimizer.state.clear()
+        for k, stacked in enumerate(self.params):
+            states = [a.optimizer.state.get([p for lin in linear_layers(a.qnet) for p in (lin.weight, lin.bias)][k])
+                      for a in self.agents]
+            if not all(states):
+                continue
+            moments = {}
+            for name in ("exp_avg", "exp_avg_sq"):  # padding: zero gradients, so zero moments
+                moments[name] = torch.zeros_like(stacked)
+                for i, state in enumerate(states):
+                    moments[name][(i,) + tuple(slice(0, s) for s in state[name].shape)] = state[name]
+            self.optimizer.state[stacked] = {"step": states[0]["step"].clone(), **moments}
+        for module in self.acting:
+            module.load_(self.params)
+
     def _sync_adam(self, i: int, agent) -> None:
         own = [p for lin in linear_layers(agent.qnet) for p in (lin.weight, lin.bias)]
         for k, p in enumerate(own):

@@ -77,3 +77,33 @@ def test_batched_forward_and_steps_equal_the_per_agent_ones(env, double_dqn, tar
     # the padding stays zero: padded actions and padded inputs never learn
     first, last = batched.params[0], batched.params[-2]
     assert not first[0, :, batched.n_obs[0]:].any() and not last[0, 8:].any() and not batched.params[-1][0, 8:].any()
+
+
+def test_a_batched_learner_rebuilt_from_its_synced_agents_steps_on_bit_for_bit(env):
+    """A resumed batched run: the agents' state (what a checkpoint saves after ``sync(full=True)``) loaded
+    into fresh agents and reloaded into a new stack continues with the same steps to the bit."""
+    cfg = group_defaults(AgentConfig, "agent/dqn.yaml", k_max=3, batch_size=16)
+    torch.manual_seed(0)
+    agents = make_agents(env, cfg)
+    collected(env, agents)
+    batched = BatchedDQN(agents, cfg)
+    for _ in range(5):
+        batched.update()
+    batched.sync(full=True)
+    fresh = make_agents(env, cfg)
+    for a, b in zip(agents, fresh):
+        b.load_state_dict(a.state_dict())
+        b.qnet.load_state_dict(a.qnet.state_dict())
+        b.buffer.load_state_dict(a.buffer.state_dict())
+    again = BatchedDQN(fresh, cfg)
+    acting = BatchedQValues.of(again)
+    again.reload()
+    assert again.counter == batched.counter == 1
+    assert all(torch.equal(a, b) for a, b in zip(acting.params(), batched.params))  # the policy acts on them
+    for _ in range(4):  # the same samples, then the same steps, the target copy at the fourth included
+        rng = torch.get_rng_state()
+        batched.update()
+        torch.set_rng_state(rng)
+        again.update()
+    for mine, theirs in zip(batched.params + batched.target, again.params + again.target):
+        assert torch.equal(mine, theirs)

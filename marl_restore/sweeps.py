@@ -6,13 +6,20 @@ then ends FAILED) is caught in the job, printed as one ``error:`` line and writt
 :class:`SweepSummary` (a Hydra callback, conf/config.yaml) writes ``<sweep dir>/sweep_summary.json``
 listing every job with its overrides, status, results.json and MLflow run, and the process exits
 non-zero naming the failed jobs (2 when every failure was bad input, else 1).
+
+A multirun runs on the config it was launched with: when it starts, :class:`SweepSummary` copies the
+config folders (the package's ``conf/`` and any ``--config-dir``) to ``<sweep dir>/conf_snapshot/`` and
+points Hydra's loader there, so every job, launched now or later, composes from that copy; editing
+``conf/`` while a sweep runs neither changes nor fails its remaining jobs.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shutil
 import traceback
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
+SNAPSHOT = "conf_snapshot"
 FAILED = "job_failed.json"
 SUMMARY = "sweep_summary.json"
 ended: list[dict] = []  # the summaries of the sweeps this process ran (read by __main__ for its exit code)
@@ -63,8 +71,40 @@ def _job(folder: Path) -> dict | None:
     return job
 
 
+def _folder(path: str) -> Path:
+    """The folder of a Hydra search path entry (``pkg://module`` or ``file://dir``)."""
+    if path.startswith("pkg://"):
+        return Path(str(resources.files(path.removeprefix("pkg://"))))
+    return Path(path.removeprefix("file://"))
+
+
+def snapshot_config(sweep: Path) -> list[Path]:
+    """The running Hydra's own config folders (provider ``main``, ``--config-dir``) copied under
+    ``sweep``/conf_snapshot and the loader pointed at the copies; the copies."""
+    from hydra._internal.config_repository import ConfigRepository
+    from hydra.core.global_hydra import GlobalHydra
+
+    loader = GlobalHydra.instance().hydra.config_loader
+    copies = []
+    for k, element in enumerate(loader.config_search_path.get_path()):
+        if element.provider not in ("main", "command-line") or not element.path.startswith(("pkg://", "file://")):
+            continue
+        target = sweep / SNAPSHOT / f"{k}_{element.provider}"
+        shutil.copytree(_folder(element.path), target, ignore=shutil.ignore_patterns("__pycache__", "*.py", "*.pyc"),
+                        dirs_exist_ok=True)
+        element.path = f"file://{target.resolve()}"
+        copies.append(target)
+    loader.repository = ConfigRepository(config_search_path=loader.config_search_path)
+    return copies
+
+
 class SweepSummary(Callback):
-    """Writes ``sweep_summary.json`` when a multirun ends and keeps it for the exit code."""
+    """Snapshots the config when a multirun starts; writes ``sweep_summary.json`` when it ends and
+    keeps it for the exit code."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        copies = snapshot_config(Path(config.hydra.sweep.dir))
+        log.info("sweep: its jobs compose from the config as launched: %s", ", ".join(map(str, copies)))
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep = Path(config.hydra.sweep.dir)

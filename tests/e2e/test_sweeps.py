@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -94,3 +95,32 @@ def test_a_failing_job_is_recorded_and_the_sweep_goes_on_then_exits_non_zero(tmp
     runs = {r.info.run_id: r.info.status for r in client.search_runs([client.get_experiment_by_name("ieee13").experiment_id])}
     assert sorted(runs.values()) == ["FAILED", "FINISHED"]
     assert runs[summary["jobs"][1]["mlflow_run_id"]] == "FAILED" and runs[summary["jobs"][2]["mlflow_run_id"]] == "FINISHED"
+
+
+def test_a_running_multirun_keeps_the_config_it_was_launched_with(tmp_path):
+    """The basic launcher composes each job when it starts it: an experiment file edited (a changed value,
+    a key the schema lacks) while job 0 runs changes and fails nothing of job 1, which composes from the
+    sweep's snapshot, as do the package's conf/ entries."""
+    extra = tmp_path / "extra" / "experiment"
+    extra.mkdir(parents=True)
+    snap = extra / "snap.yaml"
+    snap.write_text("# @package _global_\nexperiment_name: snap\ntrain:\n  log_every: 3\n")
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    cmd = [sys.executable, "-m", "marl_restore", "-m", "--config-dir", str(tmp_path / "extra"),
+           f"hydra.sweep.dir={tmp_path}/sweep", "hydra.sweep.subdir=job${hydra.job.num}", f"tracking.uri={uri}",
+           *SHORT[1:], "+experiment=snap", "seed=0,1"]
+    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = tmp_path / "sweep" / "job0" / ".hydra" / "config.yaml"
+    deadline = time.time() + 300
+    while not first.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    snap.write_text("# @package _global_\nexperiment_name: snap\ntrain:\n  log_every: 9\n  nonsense: 1\n")
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert [OmegaConf.load(tmp_path / "sweep" / f"job{k}" / ".hydra" / "config.yaml").train.log_every
+            for k in (0, 1)] == [3, 3]
+    assert [r["status"] for r in job_results(tmp_path)] == ["complete", "complete"]
+    sources = OmegaConf.load(tmp_path / "sweep" / "job1" / ".hydra" / "hydra.yaml").hydra.runtime.config_sources
+    ours = [s.path for s in sources if s.provider in ("main", "command-line")]
+    assert len(ours) == 2 and all(p.startswith(str((tmp_path / "sweep" / "conf_snapshot").resolve())) for p in ours)

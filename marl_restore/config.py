@@ -162,6 +162,7 @@ class CollectorConfig:
     backend: str = choice("local", "ray")  # local: this machine's processes | ray: TorchRL's RayCollector
     workers: int = number(ge=1)  # env copies (processes), one episode each per batch; local 1 = in-process
     ray_address: Optional[str] = MISSING  # ray: an existing cluster ("ray://host:10001", "auto"); null = a local Ray
+    overlap: bool = MISSING  # local workers: collect the next batch while the learner trains (one batch of policy lag)
 
 
 @dataclass

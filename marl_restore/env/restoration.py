@@ -117,9 +117,7 @@ class RestorationEnv(EnvBase):
         self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
         self.mask_check, self.opening, self.turns = config.mask_check, config.opening, config.turns
         self.sampler, self.episode_index = scenario, 0
-        self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (train.collection)
-        self.selector = None  # joint action selection run where the env lives (collector workers): see _step
-        self.selector_probe = False
+        self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (loops.collection)
 
         g = self.grid
         n = len(g.breaker_names)
@@ -295,17 +293,6 @@ class RestorationEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDict:
-        if self.selector is not None and "epsilon" in tensordict.keys():
-            # a collector worker's policy sends Q-values and epsilon; the selection and the joint repair
-            # run here, on this env's own oracle, and write the executed actions into the step's data
-            # (in place: the collector stores tensors it shares with this step's input, not the input itself)
-            self.selector.eps = float(tensordict.get("epsilon"))
-            if self.selector_probe:  # see worker_env in marl_restore.loops.collection
-                self.selector(tensordict.copy())
-                self.selector_probe = False
-            chosen = self.selector(tensordict.copy())
-            for key in self.selector.out_keys:  # the actions, repair_rounds and (train.conflicts) the rejected
-                tensordict.get(key).copy_(chosen.get(key))
         if self.turns:  # only the acting group's action counts; the others stay whatever they sent
             acting = self.acting_group
             nxt = self.joint_next_state({g: int(tensordict.get((g, "action"))) if g == acting else

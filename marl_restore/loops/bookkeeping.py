@@ -49,9 +49,10 @@ FINAL = ("restored_weighted", "restored_kw", "restored_rated_kw", "restored_pct_
 class RunBook:
     """Everything a training run records beside learning; ``results`` is its results.json."""
 
-    def __init__(self, cfg: Config, env, agents, selector, optimum: dict, out: Path, batched=None):
+    def __init__(self, cfg: Config, env, agents, selector, optimum: dict, out: Path, batched=None, workers=None):
         self.cfg, self.env, self.agents, self.selector, self.optimum, self.out = cfg, env, agents, selector, optimum, out
         self.batched = batched  # BatchedDQN: its target and optimizer state go into the agents before a checkpoint
+        self.workers = workers  # WorkerCollection: its workers' selector states go into a checkpoint
         grid = env.grid
         self.results = {
             "task": "train", "experiment": cfg.experiment_name, "feeder": grid.spec.name,
@@ -204,9 +205,9 @@ class RunBook:
             "agents": {a.name: {"agent": a.state_dict(), "qnet": a.qnet.state_dict(), "buffer": a.buffer.state_dict()}
                        for a in self.agents},
             "selector": {"generator": self.selector.generator.get_state(), "eps": self.selector.eps},
-            "env": {"episode_index": env.episode_index, "rng": env._rng.get_state(), "t": env._t,
-                    "state": list(env._state), "violations": env._violations},
+            "env": {"episode_index": env.episode_index, "rng": env._rng.get_state()},
             "rng": ckpt.rng_state(),
+            **({"workers": self.workers.state()} if self.workers is not None else {}),
             "book": {"history": self.history, "violations_train": self.violations_train, "frames": self.frames,
                      "converged_at": self.converged_at, "seconds": self.seconds,
                      "train_seconds": self.prior_seconds + time.perf_counter() - self.start,
@@ -241,9 +242,8 @@ class RunBook:
             env, saved = self.env, state["env"]
             env.episode_index = int(saved["episode_index"])
             env._rng.set_state(saved["rng"])
-            if saved["t"]:  # the batch ended inside an episode (end_on_violation): continue it
-                env._state, env._t, env._violations = tuple(saved["state"]), int(saved["t"]), int(saved["violations"])
-                env._result = env.grid.evaluate(env._state)
+            if self.batched is not None:
+                self.batched.reload()
             book = state["book"]
             self.history, self.violations_train, self.frames = list(book["history"]), int(book["violations_train"]), \
                 int(book["frames"])

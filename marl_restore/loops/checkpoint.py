@@ -3,8 +3,8 @@ read back without running code.
 
 A checkpoint is a folder ``<run dir>/checkpoints/episode_NNNNNNN/`` holding ``state.pt`` (agents' Q and
 target networks, optimizers, target updaters, replay buffers; the selector's generator and epsilon;
-the env's episode index, generator and in-episode state; torch, numpy and python RNG states; the
-run's history, counters and best-checked policy), ``config.yaml`` (the resolved config it trained
+the env's episode index and generator; with worker processes, each worker's selector generator;
+torch, numpy and python RNG states; the run's history, counters and best-checked policy), ``config.yaml`` (the resolved config it trained
 with) and, written last, ``manifest.json`` (format, episode, the case's fingerprint, the MLflow run,
 the SHA-256 of the other files). It is written into a temporary folder and renamed into place; the
 two newest complete checkpoints are kept, so a kill while writing leaves the previous one whole.

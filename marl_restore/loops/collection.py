@@ -3,12 +3,14 @@
 ``workers: 1`` on ``local`` is the in-process TorchRL ``Collector`` with the selector (epsilon-greedy
 plus the joint repair) as the policy's last module: :func:`marl_restore.loops.learner.make_learner`.
 Otherwise each worker builds its own env (own OpenDSS engine, own joint-validity oracle, scenario
-stream ``index, index + W, ...``) with the selector attached to it, so the repair runs where the env
-lives (:meth:`RestorationEnv._step`); the policy sent to the workers is the agents' stacked Q-network
-forward (:class:`~marl_restore.agents.batched.BatchedQValues`) plus epsilon, so masks and repair stay
-exact. Worker ``k``'s selector is seeded ``seed + k``: one worker draws what the in-process selector
-draws, so ``workers: 1`` through this path gives the in-process results exactly (tested).
-Each batch holds one episode per worker, shape ``[workers, horizon]``.
+stream ``index, index + W, ...``) wrapped in a :class:`JointSelection` transform that runs the selector
+before each step, so the repair runs where the env lives; the policy sent to the workers is the
+agents' stacked Q-network forward (:class:`~marl_restore.agents.batched.BatchedQValues`) plus epsilon,
+so masks and repair stay exact. Worker ``k``'s selector is seeded ``seed + k``: one worker draws what
+the in-process selector draws, so ``workers: 1`` through this path gives the in-process results
+exactly (tested). Each batch holds one episode per worker, shape ``[workers, horizon]``; every step
+also carries the worker selector's generator state (``selector_state``), so a checkpoint holds each
+worker's randomness and a resumed run continues it exactly.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import os
 
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.data import Unbounded
+from torchrl.envs import Transform, TransformedEnv
 
 from ..agents import JointEpsilonGreedy
 from ..agents.batched import BatchedDQN, BatchedQValues, linear_layers
@@ -34,21 +38,64 @@ def make_selector(env, cfg: Config, seed: int) -> JointEpsilonGreedy:
                               changes=env.actions.changes if (repair is not None and tcfg.conflicts) else None)
 
 
-def worker_env(cfg: Config, index: int, workers: int):
-    """Worker ``index`` of ``workers``: its env with its selector (picklable through functools.partial)."""
+STATE = "selector_state"
+STATE_SIZE = torch.Generator().get_state().numel()
+
+
+class JointSelection(Transform):
+    """A worker env's joint action selection: before each step, the selector (epsilon-greedy and the joint
+    repair on this env's own oracle) picks the executed joint action from the policy's Q-values and
+    ``epsilon`` and writes it over the policy's (in place: the collector stores tensors it shares with
+    the step's input); each step's output carries the selector's generator state (``selector_state``)."""
+
+    def __init__(self, selector: JointEpsilonGreedy, probe: bool):
+        super().__init__(in_keys=[], out_keys=[STATE])
+        self.selector = selector
+        # The in-process Collector runs its policy once on the first observation to learn its output keys,
+        # a draw from the selector's generator; ``probe`` repeats that before the first step, so one
+        # worker draws exactly what the in-process selector draws (not on a resume: the state is saved after it).
+        self.probe = probe
+
+    def _inv_call(self, tensordict):
+        if "epsilon" in tensordict.keys():
+            self.selector.eps = float(tensordict.get("epsilon"))
+            if self.probe:
+                self.selector(tensordict.copy())
+                self.probe = False
+            chosen = self.selector(tensordict.copy())
+            for key in self.selector.out_keys:  # the actions, repair_rounds and (train.conflicts) the rejected
+                tensordict.get(key).copy_(chosen.get(key))
+        return tensordict
+
+    def _state(self, out):
+        out.set(STATE, self.selector.generator.get_state())
+        return out
+
+    def _step(self, tensordict, next_tensordict):
+        return self._state(next_tensordict)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._state(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec[STATE] = Unbounded((STATE_SIZE,), dtype=torch.uint8)
+        return observation_spec
+
+
+def worker_env(cfg: Config, index: int, workers: int, first: int | None = None, state: torch.Tensor | None = None):
+    """Worker ``index`` of ``workers``: its env with its selector (picklable through functools.partial);
+    a resumed run gives the first scenario index (``first``) and the selector's generator ``state``."""
     env = make_env(cfg)
-    env.episode_index, env.episode_stride = index, workers
-    env.selector = make_selector(env, cfg, cfg.seed + index)
-    # The in-process Collector runs its policy once on the first observation to learn its output keys,
-    # a draw from the selector's generator; the env repeats that probe before its first step, so one
-    # worker draws exactly what the in-process selector draws.
-    env.selector_probe = True
-    return env
+    env.episode_index, env.episode_stride = index if first is None else first, workers
+    selector = make_selector(env, cfg, cfg.seed + index)
+    if state is not None:
+        selector.generator.set_state(state)
+    return TransformedEnv(env, JointSelection(selector, probe=state is None))
 
 
 class Epsilon(TensorDictModuleBase):
     """Writes the current epsilon (a float64 buffer, sent to the workers with the weights) and
-    placeholders for what the env-side selector writes: ``repair_rounds`` and, per group of
+    placeholders for what the worker's :class:`JointSelection` writes: ``repair_rounds`` and, per group of
     ``rejected``, ``(group, "rejected")`` (``train.conflicts``)."""
 
     def __init__(self, eps: float, rejected: tuple[str, ...] = ()):
@@ -97,17 +144,29 @@ def agent_params(agents, shapes) -> list[torch.Tensor]:
 
 
 class WorkerCollection:
-    """``workers`` env copies behind TorchRL's MultiSyncCollector (local) or RayCollector (ray)."""
+    """``workers`` env copies behind TorchRL's MultiSyncCollector (local) or RayCollector (ray).
 
-    def __init__(self, env, cfg: Config, agents, batched: BatchedDQN | None, selector, episodes: int):
+    With ``collector.overlap`` the workers collect the next batch while the learner trains on the one
+    just collected: batch ``n + 1`` is collected with the weights learned up to batch ``n - 1`` (and that
+    epsilon), a lag of one batch that keeps collection deterministic (batches stack in worker order)."""
+
+    def __init__(self, env, cfg: Config, agents, batched: BatchedDQN | None, selector, episodes: int,
+                 resume: dict | None = None):
+        """``resume``: a checkpoint's :meth:`state` (with ``done``, the episodes it holds): the workers
+        continue their scenario streams and selector generators from there (weights: :meth:`push`)."""
         self.cfg, self.agents, self.batched, self.selector = cfg, agents, batched, selector
         self.workers = w = cfg.collector.workers
+        self.overlap = cfg.collector.overlap and cfg.collector.backend == "local"
+        self.states = None if resume is None else resume["selector_states"]
+        self.saved = resume["policy"] if resume is not None and self.overlap else None
+        self.in_flight = False
         names, n_actions, self.shapes = stacked_shapes(agents, batched)
         rejected = selector.changes is not None
         self.policy = acting_policy(names, n_actions, self.shapes, selector.eps, rejected)
         self.refresh_local()
         factory = functools.partial(acting_policy, names, n_actions, self.shapes, rejected=rejected)
-        envs = [functools.partial(worker_env, cfg, k, w) for k in range(w)]
+        envs = [functools.partial(worker_env, cfg, k, w) if resume is None else
+                functools.partial(worker_env, cfg, k, w, k + resume["done"], self.states[k].clone()) for k in range(w)]
         frames = w * env.horizon
         total = math.ceil(episodes / w) * frames
         if cfg.collector.backend == "ray":
@@ -122,7 +181,8 @@ class WorkerCollection:
             # (num_threads: the learner keeps train.torch_threads; the collector's default is one per worker)
         # no collector.set_seed: the multi-process collectors reset every env after seeding, which would
         # skip a scenario; the workers' randomness is their selectors' generators (seed + index)
-        self.push()
+        if resume is None:
+            self.push()  # a resumed run pushes once restored
 
     def refresh_local(self) -> None:
         q, eps = self.policy[0], self.policy[1]
@@ -130,13 +190,48 @@ class WorkerCollection:
         eps.eps.fill_(self.selector.eps)
 
     def push(self) -> None:
-        """The current weights and epsilon to every worker."""
-        self.refresh_local()
+        """The current weights and epsilon to every worker; with a batch in flight (``overlap``), before the
+        next request instead. A resumed overlapped run first sends the weights its checkpoint's batch in
+        flight was collected with."""
+        if self.in_flight:
+            return
+        if self.saved is not None:
+            self.policy.load_state_dict(self.saved)
+            self.saved = None
+        else:
+            self.refresh_local()
         self.collector.update_policy_weights_(self.policy)
 
+    def _arrived(self, batch):
+        batch = batch.reshape(self.workers, -1)
+        self.states = batch["next", STATE][:, -1].clone()
+        return batch
+
     def __iter__(self):
-        for batch in self.collector:
-            yield batch.reshape(self.workers, -1)
+        batches = iter(self.collector)
+        if not self.overlap:
+            for batch in batches:
+                yield self._arrived(batch)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        done = object()
+        with ThreadPoolExecutor(1, thread_name_prefix="collect") as pool:
+            pending, self.in_flight = pool.submit(next, batches, done), True
+            while (batch := pending.result()) is not done:
+                self.in_flight = False
+                self.push()  # the weights learned up to the previous batch, for the batch after this one
+                pending, self.in_flight = pool.submit(next, batches, done), True
+                yield self._arrived(batch)
+            self.in_flight = False
+
+    def state(self) -> dict:
+        """What a checkpoint keeps of the workers: their selectors' generator states after the last batch
+        and (``overlap``) the weights and epsilon of the batch in flight."""
+        out = {"selector_states": self.states}
+        if self.overlap:
+            out["policy"] = {k: v.clone() for k, v in self.policy.state_dict().items()}
+        return out
 
     def shutdown(self) -> None:
         threads = torch.get_num_threads()

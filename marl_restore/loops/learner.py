@@ -26,20 +26,20 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def make_learner(env, cfg: Config, episodes: int | None = None):
+def make_learner(env, cfg: Config, episodes: int | None = None, workers: dict | None = None):
     """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
     a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``); with
     ``agent.batched`` the agents' networks stacked (:class:`BatchedDQN`, also the policy's forward),
-    else None."""
+    else None. ``workers``: a resumed run's worker state (:class:`WorkerCollection`)."""
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)
     batched = BatchedDQN(agents, cfg.agent) if cfg.agent.batched else None
     selector = make_selector(env, cfg, cfg.seed)
     episodes = tcfg.episodes if episodes is None else episodes
-    if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs in each worker's env
+    if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs beside each worker's env
         if cfg.agent.network != "mlp":
             raise ConfigError(f"collector: worker collectors ship MLP weights only, not agent.network={cfg.agent.network}")
-        return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes), batched
+        return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes, workers), batched
     q_values = [BatchedQValues.of(batched)] if batched else [a.actor for a in agents]
     policy = TensorDictSequential(*q_values, selector)
     collector = Collector(env, policy, frames_per_batch=env.horizon, total_frames=episodes * env.horizon,

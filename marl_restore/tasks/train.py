@@ -54,10 +54,16 @@ def resumed(cfg: Config):
     from ..loops import checkpoint as ckpt
 
     cfg, path, manifest = ckpt.resume_config(cfg)
-    if cfg.agent.batched or cfg.collector.workers > 1 or cfg.collector.backend != "local":
-        raise ConfigError("train.resume: the run trained with agent.batched=true or worker collectors; resume "
-                          "continues per-agent, in-process runs only")
-    return cfg, path, manifest, ckpt.load_state(path)
+    if cfg.collector.backend != "local":
+        raise ConfigError("train.resume: the run collected with collector=ray; resume continues in-process and "
+                          "local worker runs only")
+    if cfg.env.end_on_violation:
+        raise ConfigError("train.resume: the run trained with env.end_on_violation=true, whose checkpoints can fall "
+                          "inside an episode; those do not resume")
+    state = ckpt.load_state(path)
+    if cfg.collector.workers > 1 and "workers" not in state:
+        raise ckpt.CheckpointError(f"train.resume: {path} holds no worker state (written before worker runs resumed)")
+    return cfg, path, manifest, state
 
 
 def train_task(cfg: Config) -> dict:
@@ -75,15 +81,17 @@ def train_task(cfg: Config) -> dict:
     if resume is not None:  # the new collector's first reset redraws the episode the checkpoint stands in
         env.episode_index = max(0, int(state["env"]["episode_index"]) - 1)
     teacher = demonstrations(env, cfg)  # before the collector's first reset; deterministic, so a resume rebuilds them
-    agents, selector, collector, batched = make_learner(env, cfg, episodes=max(cfg.train.episodes - done, 1))
+    workers = None if resume is None or "workers" not in state else {**state["workers"], "done": done}
+    agents, selector, collector, batched = make_learner(env, cfg, max(cfg.train.episodes - done, 1), workers)
     if teacher is not None:
         for agent in agents:
             agent.demonstrate(teacher, cfg.train.demo_margin, cfg.train.demo_weight)
-    book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched)
+    pool = collector if isinstance(collector, WorkerCollection) else None
+    book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched, pool)
     if resume is not None:
         book.restore(path, manifest, state)
-        if state["env"]["t"]:  # mid-episode: the collector carries on from the restored env state
-            collector._carrier.update(env._observe(False))
+        if pool is not None:
+            pool.push()  # the restored weights and epsilon to the workers
         log.info("resuming %s from %s (episode %d of %d)", cfg.experiment_name, path, done, cfg.train.episodes)
     with Tracker(cfg, experiment=env.grid.spec.name, run_name=cfg.experiment_name, tags=book.tags,
                  directory=book.out, resume=None if resume is None else manifest) as tracker:
@@ -97,7 +105,7 @@ def train_task(cfg: Config) -> dict:
                 book.lap("collect")
                 losses = learn_from(batch, agents, cfg.train, env.penalty, batched)
                 book.lap("update")
-                rows = episodes_of(batch)
+                rows, first = episodes_of(batch), episode
                 for row in rows[:cfg.train.episodes - episode]:
                     episode += 1
                     selector.step(episode)
@@ -105,11 +113,12 @@ def train_task(cfg: Config) -> dict:
                     if episode % cfg.train.log_every == 0:
                         tracker.flush()
                     book.lap("logging")
-                    if stop.requested or (cfg.train.checkpoint_every and episode % cfg.train.checkpoint_every == 0):
-                        book.checkpoint(episode)
-                    book.lap("checkpoint")
-                if isinstance(collector, WorkerCollection):
-                    collector.push()  # the new weights and epsilon to the workers
+                every = cfg.train.checkpoint_every  # at a batch's end: a checkpoint holds whole batches
+                if stop.requested or (every and episode // every > first // every):
+                    book.checkpoint(episode)
+                book.lap("checkpoint")
+                if pool is not None:
+                    pool.push()  # the new weights and epsilon to the workers
                 stop.check()
             collector.shutdown()
             results = book.finish()

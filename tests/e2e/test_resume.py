@@ -26,8 +26,8 @@ SHORT = ["+experiment=ieee13_masked", "train.episodes=10", "train.eval_every=3",
 TIMING = {"train_seconds", "solution_seconds", "resumed_from"}
 
 
-def train_in(folder: Path, uri: str, *overrides: str, stop_at: int | None = None) -> dict:
-    """train_task in-process with ``folder`` as the run directory; ``stop_at``: a real SIGTERM to this
+def train_in(folder: Path, uri: str, *overrides: str, stop_at: int | None = None, base=None) -> dict:
+    """train_task in-process with ``folder`` as the run directory, ``base`` (default SHORT) then ``overrides``; ``stop_at``: a real SIGTERM to this
     process while episode ``stop_at`` learns (the handler finishes the episode, checkpoints, stops)."""
     folder.mkdir(parents=True, exist_ok=True)
     learn, calls = train_module.learn_from, []
@@ -42,7 +42,7 @@ def train_in(folder: Path, uri: str, *overrides: str, stop_at: int | None = None
         signal.getsignal(signal.SIGINT)
     train_module.run_dir, train_module.learn_from = (lambda: folder), learn_and_signal
     try:
-        return train_module.train_task(compose([*SHORT, f"tracking.uri={uri}", *overrides]))
+        return train_module.train_task(compose([*(SHORT if base is None else base), f"tracking.uri={uri}", *overrides]))
     finally:
         train_module.run_dir, train_module.learn_from = saved[:2]
         signal.signal(signal.SIGTERM, saved[2])
@@ -261,3 +261,90 @@ def test_sigkill_while_checkpointing_always_leaves_a_usable_checkpoint(tmp_path,
         state = ckpt.load_state(path)
         assert len(state["book"]["history"]) == manifest["episode"]
         assert {a["buffer"]["_storage"]["_len"] for a in state["agents"].values()} == {manifest["episode"] * 10}
+
+
+SCALED = ["+experiment=ieee13_scenarios", "agent.network=mlp", "agent.batched=true", "train.episodes=12",
+          "train.demonstrations=4", "train.eval_every=4", "train.validation_scenarios=2", "train.warmup_frames=10",
+          "train.updates_per_episode=3", "train.solution_repeats=1", "train.progress=false", "seed=3"]
+
+
+def same_run(a: Path, b: Path, groups=("mg1", "mg2")) -> None:
+    """Two run directories hold the same results.json (timings and MLflow ids aside), the same executed
+    weights and the same final checkpoint (target networks, Adam moments, replay buffers)."""
+    skip = TIMING | {"mlflow_run_id", "tracking_uri"}
+    ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
+    assert {k: v for k, v in ra.items() if k not in skip} == {k: v for k, v in rb.items() if k not in skip}
+    for group in groups:
+        pa, pb = (torch.load(d / "policy" / f"{group}.pt", weights_only=True) for d in (a, b))
+        assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa), group
+    sa, sb = (ckpt.load_state(ckpt.find(d)[0])["agents"] for d in (a, b))
+    for group in groups:
+        for key, value in sa[group]["agent"]["loss"].items():
+            assert torch.equal(value, sb[group]["agent"]["loss"][key]), (group, key)
+        for k, state in sa[group]["agent"]["optimizer"]["state"].items():
+            assert torch.equal(state["exp_avg_sq"], sb[group]["agent"]["optimizer"]["state"][k]["exp_avg_sq"])
+        assert sa[group]["agent"]["target_updater"] == sb[group]["agent"]["target_updater"]
+
+
+@pytest.mark.slow  # three runs with demonstrations and validation scenarios: ~80 s on the loaded 2 cores
+def test_a_stopped_batched_run_with_demonstrations_resumes_as_the_uninterrupted_one(tmp_path):
+    """agent.batched=true (the *_scenarios experiments) with teacher demonstrations: stopped at episode 5,
+    resumed in the same MLflow run, it ends bit for bit as the run that was never stopped."""
+    os.environ.setdefault("MARL_RESTORE_CACHE", str(tmp_path / "cache"))
+    train_in(tmp_path / "full", f"sqlite:///{tmp_path}/full.db", base=SCALED)
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    with pytest.raises(KeyboardInterrupt):
+        train_in(tmp_path / "stopped", uri, "train.checkpoint_every=0", stop_at=5, base=SCALED)
+    resumed = train_in(tmp_path / "resumed", uri, f"train.resume={tmp_path}/stopped", base=SCALED)
+    assert resumed["resumed_from"]["episode"] == 5
+    same_run(tmp_path / "full", tmp_path / "resumed")
+    run = MlflowClient(tracking_uri=uri).get_run(resumed["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.data.tags["resumed_from_episode"] == "5"
+
+
+def kill_and_resume(tmp_path: Path, marl_cli, args: list[str], at: int) -> None:
+    """An uninterrupted CLI run, one SIGKILLed once the store holds episode ``at``, its resume: the same
+    results and weights, in the killed run's MLflow run, FINISHED."""
+    proc = marl_cli(tmp_path, *args, run="full")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (tmp_path / "mlflow.db").unlink()
+    proc = marl_cli(tmp_path, *args, run="killed", background=True)
+    run_id = wait_for_episode(tmp_path, proc, at)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    proc = marl_cli(tmp_path, f"train.resume={tmp_path}/killed", run="resumed")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    same_run(tmp_path / "full", tmp_path / "resumed")
+    resumed = json.loads((tmp_path / "resumed" / "results.json").read_text())
+    assert resumed["mlflow_run_id"] == run_id and resumed["resumed_from"]["episode"] >= 2
+    assert MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/mlflow.db").get_run(run_id).info.status == "FINISHED"
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_batched_run_with_demonstrations_then_resume_is_bit_for_bit(tmp_path, marl_cli):
+    kill_and_resume(tmp_path, marl_cli, [*SCALED, "train.episodes=20", "train.checkpoint_every=1",
+                                         "train.log_every=1"], random.Random().randint(3, 15))
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_two_worker_run_then_resume_is_bit_for_bit(tmp_path, marl_cli):
+    """Two worker processes: batches stack the workers' episodes in worker order and each worker's
+    selector generator travels with its data, so collection is deterministic and resumes exactly."""
+    kill_and_resume(tmp_path, marl_cli, [*SCALED, "train.episodes=16", "collector.workers=2",
+                                         "train.checkpoint_every=1", "train.log_every=1"], random.Random().randint(3, 11))
+
+
+def test_a_resume_on_another_case_or_with_a_changed_key_is_one_error_line(stopped, tmp_path, marl_cli):
+    tmp, _ = stopped
+    folder = tmp_path / "run"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    for path in ckpt.checkpoints(folder / "checkpoints"):  # as if trained on other feeder files
+        manifest = json.loads((path / "manifest.json").read_text())
+        (path / "manifest.json").write_text(json.dumps({**manifest, "case": "0" * 64}))
+    for args, message in (([f"train.resume={folder}"], "was trained on another case"),
+                          ([f"train.resume={tmp / 'stopped_copy'}", "agent.batch_size=7"],
+                           "agent.batch_size=7 differs from the checkpoint's agent.batch_size=64")):
+        proc = marl_cli(tmp_path, *args, run="resumed")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
+        assert line.startswith("error: train.resume: ") and message in line

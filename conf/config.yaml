@@ -10,19 +10,15 @@ defaults:
   - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
   - collector: local # local: in-process (workers=1) or worker processes | ray: TorchRL's Ray collector
+  - execution: null  # how a policy is run (training's checks, task=evaluate): joint | turns; null: joint in
+                     #   training, the trained run's own recipe in task=evaluate
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
-policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_multi, greedy_local, greedy_local_clock, greedy_island_clock or milp
-fill: none           # task=evaluate, a learned policy: greedy_local = once every agent stays, agents take turns
-                     #   closing their local greedy's best breaker (marl_restore/policies/execution.py);
-                     #   greedy_local_budget = the same, skipping closes the island's loading says will not fit
-                     #   greedy_local_priority = the same screen on ordinary load only (priority load is asked for)
-turns: false         # task=evaluate, a learned policy: true = its agents take turns from the first step too
-phase_screen: false  # task=evaluate, a learned policy: true = an agent whose inverter carries its island's unbalance
-                     #   skips the closes its phase measurements say would overload it (marl_restore/policies/phase.py)
+policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, greedy_local,
+                     #   greedy_local_clock, greedy_island_clock or milp
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:
@@ -33,23 +29,19 @@ train:
   warmup_frames: 64    # transitions in each buffer before the first gradient step
   updates_per_episode: 10   # gradient steps per agent after each collected episode
   repair: true         # the paper's joint-action repair during (masked) training
-  exploration: per_agent   # per_agent: each agent draws its own eps_i (Algorithm 1) | joint: one draw for all
   refusals: false      # true: each step also stores one masked-out action per agent, rolled back with the
                        #   penalty, so the unmasked decentralized execution knows what the mask ruled out
-  conflicts: false     # true: when the repair overrules a first joint action, each agent's first choice is also
-                       #   stored rolled back with the penalty: execution has no repair and would refuse it
   demonstrations: 0    # DQN from demonstrations: this many teacher episodes (scenario=random: the teacher split,
                        #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
                        #   update adds a TD loss and a large-margin loss on a sample of them (0: none)
-  teacher: greedy      # greedy: the centralized look-ahead greedy | greedy_multi: its best of three rankings | milp: the per-scenario MILP's answer (optimal or bounded, slower)
+  teacher: greedy_multi   # greedy: the centralized look-ahead greedy | greedy_multi: its best of three rankings |
+                          #   milp: the per-scenario MILP's answer (optimal or bounded, slower)
   demo_margin: 0.05    # the teacher's action must score this much above every other (rewards are fractions of the total)
   demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes
   validation_scenarios: 5   # scenario=random: the checks run on this many scenarios of the val split
   keep_best: true      # execute the best-checked policy (no violation by construction), not the last
   best_by: fewest_refused   # fewest refused actions, then most restored | most_restored: the other way round
-  check_execution: joint    # scenario=random: validation checks as joint steps | turns_budget: as task=evaluate turns=true fill=greedy_local_budget
-                            #   | turns_priority: the same with fill=greedy_local_priority
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
   resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)

@@ -49,11 +49,8 @@ class EnvConfig:
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
     opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
-    turns: bool = MISSING  # agents take turns, one per step in group order (no joint actions, no conflicts)
     single_agent: bool = MISSING
-    noop: bool = MISSING
     penalty: float = number(le=0)
-    end_on_violation: bool = MISSING
     observation: str = choice("paper", "local")
     reward: str = choice("level", "gain")
 
@@ -76,6 +73,15 @@ class ScenarioConfig:
             if len(getattr(self, name)) != 2 or not 0 <= low <= high:
                 return f"{name}: expected [low, high] with 0 <= low <= high, got {getattr(self, name)}"
         return None
+
+
+@dataclass
+class ExecutionConfig:
+    """How a policy is run, at evaluation and in training's checks alike (marl_restore/policies/recipe.py)."""
+
+    turns: bool = MISSING  # the agents take turns from the first step (no joint actions)
+    fill: str = choice("none", "greedy_local_priority")  # the turn-taking completion once every agent stays
+    phase_screen: bool = MISSING  # an agent skips the closes its own phase measurements say would overload it
 
 
 @dataclass
@@ -119,9 +125,7 @@ class TrainConfig:
     warmup_frames: int = number(ge=1)
     updates_per_episode: int = number(ge=0)
     repair: bool = MISSING  # the paper's joint-action repair while masked
-    exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
-    conflicts: bool = MISSING  # also learn that a first choice the repair had to overrule is refused (execution has no repair)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
     teacher: str = choice("greedy", "greedy_multi", "milp")  # who plays them: the look-ahead greedy, its best of three rankings or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
@@ -130,7 +134,6 @@ class TrainConfig:
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
     best_by: str = choice("fewest_refused", "most_restored")  # keep_best's order of the two check figures
-    check_execution: str = choice("joint", "turns_budget", "turns_priority")  # how the validation checks execute the policy
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
     resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint
@@ -201,34 +204,58 @@ class MapConfig:
     state: str = choice("optimum", "post_outage", "none")
 
 
+def section(*tasks: str, default: Any = MISSING) -> Any:
+    """A top-level key read by these tasks (``"*"``: every task)."""
+    return field(default=default, metadata={"tasks": tasks})
+
+
 @dataclass
 class Config:
-    task: str = MISSING
-    seed: int = number(ge=0)
-    experiment_name: str = MISSING
-    plan: Optional[str] = MISSING
-    policy: Optional[str] = MISSING
-    fill: str = choice("none", "greedy_local", "greedy_local_budget", "greedy_local_priority")  # task=evaluate, a learned policy: the turn-taking completion
-    turns: bool = MISSING  # task=evaluate, a learned policy: its agents take turns from the first step
-    phase_screen: bool = MISSING  # task=evaluate, a learned policy: skip closes the agent's own phase measurements rule out
-    feeder: FeederConfig = MISSING
-    feeders: FeedersConfig = MISSING
-    env: EnvConfig = MISSING
-    scenario: ScenarioConfig = MISSING
-    scenarios: ScenariosConfig = MISSING
-    agent: AgentConfig = MISSING
-    train: TrainConfig = MISSING
-    collector: CollectorConfig = MISSING
-    optimum: OptimumConfig = MISSING
-    tracking: TrackingConfig = MISSING
-    report: ReportConfig = MISSING
-    benchmark: BenchmarkConfig = MISSING
-    map: MapConfig = MISSING
+    task: str = section("*")
+    seed: int = field(default=MISSING, metadata={"ge": 0, "tasks": ("train", "evaluate", "benchmark")})
+    experiment_name: str = section("*")
+    plan: Optional[str] = section("check")
+    policy: Optional[str] = section("evaluate")
+    execution: Optional[ExecutionConfig] = section("train", "evaluate", default=None)  # None: joint in training, the trained run's own recipe in evaluation
+    feeder: FeederConfig = section("*")
+    feeders: FeedersConfig = section("*")
+    env: EnvConfig = section("train", "evaluate", "benchmark")
+    scenario: ScenarioConfig = section("train", "evaluate", "benchmark")
+    scenarios: ScenariosConfig = section("evaluate")
+    agent: AgentConfig = section("train", "benchmark")
+    train: TrainConfig = section("train", "benchmark")
+    collector: CollectorConfig = section("train", "benchmark")
+    optimum: OptimumConfig = section("*")
+    tracking: TrackingConfig = section("*")
+    report: ReportConfig = section("report")
+    benchmark: BenchmarkConfig = section("benchmark")
+    map: MapConfig = section("feeder_map")
 
     def check(self) -> str | None:
-        if self.train.check_execution != "joint" and self.env.observation != "local":
-            return (f"train.check_execution: {self.train.check_execution} runs the local greedy completion, which "
-                    f"needs env.observation=local (got {self.env.observation})")
+        if self.task == "train" and self.execution is not None and self.execution.fill != "none" \
+                and self.env.observation != "local":
+            return (f"execution.fill: {self.execution.fill} reads the local observation, which needs "
+                    f"env.observation=local (got {self.env.observation})")
+
+
+# where things are and how a run is shown or resumed, not what it computes (a resumed run may change them)
+RUN_ONLY = ("tracking.", "feeders.", "optimum.cache", "train.resume", "train.progress", "train.log_every",
+            "train.torch_threads", "train.objective", "train.solution_repeats")
+
+
+def sections(task: str) -> tuple[str, ...]:
+    """The top-level keys ``task`` reads."""
+    return tuple(f.name for f in dataclasses.fields(Config) if {"*", task} & set(f.metadata["tasks"]))
+
+
+def other_tasks_keys(task: str) -> tuple[str, ...]:
+    """The top-level keys only other tasks read."""
+    return tuple(f.name for f in dataclasses.fields(Config) if f.name not in sections(task))
+
+
+def matches(key: str, patterns: tuple[str, ...]) -> bool:
+    """``key`` is one of ``patterns``, or inside one ending with a dot (a section)."""
+    return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
 
 
 def validate(node: Any, path: str = "") -> None:

@@ -6,13 +6,8 @@ mask_check: power_flow   # power_flow: each candidate flip solved (exact mask) |
                          #   screen only; OpenDSS limits enforced by the joint check in repair (Algorithm 1)
 opening: true            # false: an agent may not open a closed breaker (masked out, also when unmasked, and
                          #   never asked in execution): restoration closes only, as the optimum's switching plan does
-turns: false             # true: agents take turns, one per step in group order (the others' masks admit only
-                         #   staying), as execution then runs them: no joint actions, so no conflicts; horizon
-                         #   counts turns; each agent learns from its own turns (agents/dqn.py turn_transitions)
 single_agent: false      # true: one group "central" controls every breaker (single-agent baselines)
-noop: false              # append a "do nothing" action to every agent's action space
 penalty: -1.0            # M: reward of a joint action that breaks a constraint (the action is rolled back)
-end_on_violation: false  # true: such a joint action also terminates the episode
 reward: level            # level: the paper's restored share every step | gain: its increase (return = final share)
 observation: paper       # paper: each agent sees its breakers' status | local: also its DERs' available kW and
                          #   output fraction, its breakers' downstream demand, weight and out-of-service flags

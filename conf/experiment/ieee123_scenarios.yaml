@@ -6,6 +6,7 @@
 defaults:
   - override /feeder: ieee123
   - override /scenario: random
+  - override /execution: turns
 task: train
 experiment_name: ieee123_scenarios
 env:
@@ -36,7 +37,6 @@ train:
   # The runs select checkpoints at episodes 50 / 100 / 50: train.episodes=300 eval_every=10
   # validation_scenarios=50 gives 4.25 / 7.02 / 6.41 % (the same median) in 61-81 s of training instead
   # of 208-257 s; 30 updates per episode 4.72 / 6.30 %, agent.hidden=[256,256] 6.96 / 6.19 % (seeds 0-1).
-  check_execution: turns_budget
   best_by: most_restored
   validation_scenarios: 20
   demo_margin: 0.1

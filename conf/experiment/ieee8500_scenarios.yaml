@@ -4,6 +4,7 @@
 defaults:
   - override /feeder: ieee8500
   - override /scenario: random
+  - override /execution: turns
 task: train
 experiment_name: ieee8500_scenarios
 env:
@@ -28,7 +29,6 @@ train:
   # task=evaluate turns=true fill=greedy_local_budget runs it (as ieee123_scenarios). Evaluated with
   # fill=greedy_local_priority instead: 7.86 / 7.49 / 9.32 % (refused 20-22 %); retrained with
   # env.reward=gain agent.gamma=0.7 check_execution=turns_priority: 7.27 / 9.34 / 9.15 %, not adopted.
-  check_execution: turns_budget
   best_by: most_restored
   validation_scenarios: 20
 agent:

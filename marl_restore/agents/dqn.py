@@ -26,35 +26,10 @@ def large_margin(q: torch.Tensor, action: torch.Tensor, alternatives: torch.Tens
     return best - q.gather(-1, action).squeeze(-1)
 
 
-def turn_transitions(episode: TensorDictBase, index: int, keys: list) -> TensorDictBase | None:
-    """Agent ``index``'s own turns in ``episode`` (consecutive steps [T] with a ``turn`` key, env.turns):
-    one transition per turn, from its observation then to its observation at its next turn (or the
-    episode's end), the reward summed over the steps between; a round the batch cuts off is dropped.
-    None when it has no complete turn."""
-    turn, done = episode["turn"].reshape(-1).tolist(), episode["next", "done"].reshape(-1).tolist()
-    rows, ends = [], []
-    for t in (i for i, k in enumerate(turn) if k == index):
-        e = t
-        while not done[e] and e + 1 < len(turn) and turn[e + 1] != index:
-            e += 1
-        if done[e] or e + 1 < len(turn):
-            rows.append(t)
-            ends.append(e)
-    if not rows:
-        return None
-    later = [k for k in keys if isinstance(k, tuple) and k[0] == "next"]
-    out = episode[rows].select(*(k for k in keys if k not in later))
-    out["next"] = episode[ends]["next"].select(*(k[1:] for k in later))
-    reward = episode["next", "reward"].cumsum(0)
-    out["next", "reward"] = reward[ends] - reward[rows] + episode["next", "reward"][rows]
-    return out
-
-
 class DQNAgent:
     """One agent: acts on its own observation, learns from its own replay buffer."""
 
-    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig, layout: dict | None = None,
-                 turn_index: int = 0):
+    def __init__(self, name: str, n_obs: int, n_actions: int, action_spec, cfg: AgentConfig, layout: dict | None = None):
         self.name, self.cfg = name, cfg
         self.obs_key, self.mask_key = (name, "observation"), (name, "action_mask")
         self.action_key, self.value_key = (name, "action"), (name, "action_value")
@@ -76,15 +51,10 @@ class DQNAgent:
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), batch_size=cfg.batch_size)
         self.keys = [name, ("next", name), ("next", "reward"), ("next", "done"), ("next", "terminated")]
         self.demos, self.demo_margin, self.demo_weight = None, 0.0, 0.0
-        self.turn_index = turn_index  # its place in the turn order (env.turns)
 
     def own_steps(self, batch: TensorDictBase) -> TensorDictBase:
-        """The agent's transitions of ``batch`` [..., T] (episodes as collected), flat: every step, or
-        with turns (a ``turn`` key) its own turns (:func:`turn_transitions`)."""
-        if "turn" not in batch.keys():
-            return batch.select(*self.keys).reshape(-1)
-        parts = [turn_transitions(e, self.turn_index, self.keys) for e in batch.reshape(-1, batch.shape[-1]).unbind(0)]
-        return torch.cat([p for p in parts if p is not None])
+        """The agent's transitions of ``batch`` [..., T] (episodes as collected), flat."""
+        return batch.select(*self.keys).reshape(-1)
 
     def demonstrate(self, episodes: TensorDictBase, margin: float, weight: float) -> None:
         """Keep the agent's part of teacher episodes (``(name, "demo_alternatives")`` included) in a
@@ -99,18 +69,14 @@ class DQNAgent:
         return large_margin(q, sample[self.action_key].unsqueeze(-1), sample[self.name, "demo_alternatives"],
                             self.demo_margin).mean()
 
-    def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None,
-               conflict_penalty: float | None = None) -> None:
+    def extend(self, batch: TensorDictBase, refusal_penalty: float | None = None) -> None:
         """The agent's transitions of a collected batch into its replay buffer; with ``refusal_penalty``
-        also :meth:`refusals` of it, with ``conflict_penalty`` its :meth:`conflicts`."""
+        also :meth:`refusals` of it."""
         steps = self.own_steps(batch)
-        rejected = steps.get((self.name, "rejected"), None)
-        steps = steps.exclude((self.name, "rejected"))  # a new view: the batch keeps the key
         self.buffer.extend(steps)
-        for extra in (self.refusals(steps, refusal_penalty) if refusal_penalty is not None else None,
-                      self.conflicts(steps, rejected, conflict_penalty) if conflict_penalty is not None else None):
-            if extra is not None:
-                self.buffer.extend(extra)
+        refused = self.refusals(steps, refusal_penalty) if refusal_penalty is not None else None
+        if refused is not None:
+            self.buffer.extend(refused)
 
     def refusals(self, steps: TensorDictBase, penalty: float) -> TensorDictBase | None:
         """What execution, which has no mask, needs the Q-network to know: per step whose mask ruled
@@ -121,17 +87,6 @@ class DQNAgent:
         if not rows.numel():
             return None
         return self._rolled_back(steps, rows, torch.multinomial((~mask[rows]).float(), 1).squeeze(-1), penalty)
-
-    def conflicts(self, steps: TensorDictBase, rejected: torch.Tensor | None, penalty: float) -> TensorDictBase | None:
-        """Per step where the repair overruled the first joint action, this agent's first choice
-        (``rejected``, the selector's ``(name, "rejected")``: -1 where none or where it changes nothing)
-        as execution would meet it: refused, rolled back with ``penalty``, the state unchanged."""
-        if rejected is None:
-            return None
-        rows = (rejected >= 0).nonzero().flatten()
-        if not rows.numel():
-            return None
-        return self._rolled_back(steps, rows, rejected[rows], penalty)
 
     def _rolled_back(self, steps: TensorDictBase, rows: torch.Tensor, actions: torch.Tensor,
                      penalty: float) -> TensorDictBase:
@@ -183,10 +138,9 @@ class DQNAgent:
 
 def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     agents = []
-    for index, group in enumerate(env.group_names):
+    for group in env.group_names:
         obs_spec = env.observation_spec[group, "observation"]
         action_spec = env.full_action_spec[group, "action"]
-        layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
-                  "noop": env.noop}
-        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout, index))
+        layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group])}
+        agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
     return agents

@@ -29,10 +29,10 @@ CONTEXT = 6  # per-agent features (BreakerQNet.context)
 class BreakerQNet(torch.nn.Module):
     """Per-breaker Q-values of one agent from its ``local`` observation and its microgrid's layout."""
 
-    def __init__(self, parents: list[int], n_ders: int, hidden: list[int], noop: bool):
+    def __init__(self, parents: list[int], n_ders: int, hidden: list[int]):
         super().__init__()
         n = self.n = len(parents)
-        self.n_ders, self.noop = n_ders, noop
+        self.n_ders = n_ders
         subtree = torch.zeros(n, n)  # subtree[i, j] = 1: breaker j is i or hangs behind i
         parent = torch.zeros(n, n)  # parent[i, p] = 1: breaker i hangs on p's far section
         for j in range(n):
@@ -47,8 +47,6 @@ class BreakerQNet(torch.nn.Module):
         self.register_buffer("edge", (parent.sum(-1) == 0).float())
         self.register_buffer("index", torch.eye(n))
         self.score = MLP(in_features=8 + CONTEXT + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
-        self.stop = MLP(in_features=CONTEXT, out_features=1, num_cells=list(hidden), activation_class=torch.nn.ReLU) \
-            if noop else None
 
     def context(self, obs: torch.Tensor) -> torch.Tensor:
         """[..., CONTEXT]: the agent's DERs' mean available, mean and largest output, spare share, mean and
@@ -71,15 +69,14 @@ class BreakerQNet(torch.nn.Module):
         context = self.context(obs)
         shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, CONTEXT)
         index = self.index.expand(*obs.shape[:-1], n, n)
-        q = self.score(torch.cat([per_breaker, shared, index], -1)).flatten(-2)
-        return torch.cat([q, self.stop(context)], -1) if self.stop is not None else q
+        return self.score(torch.cat([per_breaker, shared, index], -1)).flatten(-2)
 
 
 def make_qnet(network: str, n_obs: int, n_actions: int, hidden: list[int], layout: dict | None = None) -> torch.nn.Module:
-    """The agent's Q-network; ``layout`` (``breakers``): its breakers' ``parents``, ``n_ders``, ``noop``."""
+    """The agent's Q-network; ``layout`` (``breakers``): its breakers' ``parents`` and ``n_ders``."""
     if network == "mlp":
         return MLP(in_features=n_obs, out_features=n_actions, num_cells=list(hidden), activation_class=torch.nn.ReLU)
-    net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout["noop"])
-    if 4 * net.n + 3 * net.n_ders != n_obs or 2 * net.n + layout["noop"] != n_actions:
+    net = BreakerQNet(layout["parents"], layout["n_ders"], hidden)
+    if 4 * net.n + 3 * net.n_ders != n_obs or 2 * net.n != n_actions:
         raise ConfigError(f"agent.network: breakers needs env.observation=local ({n_obs} inputs, {n_actions} actions)")
     return net

@@ -1,15 +1,10 @@
 """Joint action selection during centralized training: epsilon-greedy plus the paper's repair.
 
-Algorithm 1 of Vu et al.: a draw decides whether an action is random (uniform over the agent's
-valid actions) or greedy (its best masked Q-value). ``per_agent`` (default): each agent i draws
-its own eps_i, as independent learners do; ``joint``: one draw for the whole joint action. While
-the joint action is invalid, a random agent drops its current choice (its top Q-value set to
--inf, or the drawn action removed) and re-selects; in ``joint`` mode a random joint action is
-re-drawn whole. An agent left with no choice stays put (a redundant action, valid whenever the
-current state is), so the loop ends.
-The stored action is the executed one. With ``changes`` given, each agent's ``(group, "rejected")`` is its
-own first choice when the first joint action was invalid and that choice changes the state (else -1):
-what decentralized execution, which has no repair, would have had refused (see ``DQNAgent.conflicts``).
+Algorithm 1 of Vu et al.: each agent i draws its own eps_i, as independent learners do, which decides
+whether its action is random (uniform over its valid actions) or greedy (its best masked Q-value). While
+the joint action is invalid, a random agent drops its current choice (its top Q-value set to -inf, or
+the drawn action removed) and re-selects. An agent left with no choice stays put (a redundant action,
+valid whenever the current state is), so the loop ends. The stored action is the executed one.
 """
 
 from __future__ import annotations
@@ -33,19 +28,14 @@ class JointEpsilonGreedy(TensorDictModuleBase):
 
     def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
-                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0), exploration: str = "per_agent",
-                 changes: Callable[[str, int, torch.Tensor], bool] | None = None):
+                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0)):
         """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it."""
         super().__init__()
-        if exploration not in ("per_agent", "joint"):
-            raise ValueError(f"train.exploration: '{exploration}' is not one of ['per_agent', 'joint']")
-        self.exploration, self.schedule = exploration, schedule
+        self.schedule = schedule
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
         self.out_keys = [(g, "action") for g in self.groups] + ["repair_rounds"]
-        if changes is not None:
-            self.out_keys += [(g, "rejected") for g in self.groups]
-        self.stay_action, self.is_valid, self.changes = stay_action, is_valid, changes
+        self.stay_action, self.is_valid = stay_action, is_valid
         self.generator = torch.Generator().manual_seed(seed)
         self.step(0)
 
@@ -63,8 +53,8 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             raise ValueError("JointEpsilonGreedy acts on one environment (batch_size=())")
         state = td["breaker_state"]
         random_ok = exploration_type() in (ExplorationType.RANDOM, None)
-        draws = torch.rand(1 if self.exploration == "joint" else len(self.groups), generator=self.generator)
-        explore = {g: random_ok and float(draws[i % len(draws)]) < self.eps for i, g in enumerate(self.groups)}
+        draws = torch.rand(len(self.groups), generator=self.generator)
+        explore = {g: random_ok and float(draws[i]) < self.eps for i, g in enumerate(self.groups)}
         candidates = {g: td[g, "action_mask"].clone() for g in self.groups}
         q = {g: td[g, "action_value"] for g in self.groups}
 
@@ -76,21 +66,14 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
 
         actions = {g: pick(g) for g in self.groups}
-        first, rounds = dict(actions), 0
+        rounds = 0
         while self.is_valid is not None and not self.is_valid(actions, state):
             rounds += 1
             g = self.groups[int(torch.randint(len(self.groups), (1,), generator=self.generator))]
             if candidates[g].any():
                 candidates[g][actions[g]] = False
-            if self.exploration == "joint" and explore[g]:  # a random joint action is re-drawn
-                actions = {h: pick(h) for h in self.groups}
-            else:
-                actions[g] = pick(g)
+            actions[g] = pick(g)
         for g in self.groups:
             td.set((g, "action"), torch.tensor(actions[g], dtype=torch.int64))
         td.set("repair_rounds", torch.tensor([rounds], dtype=torch.int64))
-        if self.changes is not None:
-            for g in self.groups:
-                refused = rounds > 0 and self.changes(g, first[g], state)
-                td.set((g, "rejected"), torch.tensor(first[g] if refused else -1, dtype=torch.int64))
         return td

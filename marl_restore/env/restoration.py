@@ -6,14 +6,10 @@ single-agent: one group ``"central"`` that controls every breaker. Per group:
 - ``(group, "observation")``: float32, what the agent measures in its own microgrid (``observation``:
   ``paper``, its breakers' status, 1 = closed, spec order; ``local``, more: :mod:`.observations`).
 - ``(group, "action")``: Categorical index into [close b0, open b0, close b1, open b1, ...]
-  (the paper's order), plus a final no-op when ``noop=True``.
+  (the paper's order).
 - ``(group, "action_mask")``: bool, which actions are valid now. An action is valid when applying
   it alone (every other breaker unchanged) leaves a feasible grid; a redundant action (close a
   closed breaker) changes nothing and is valid. Unmasked mode emits all-True masks.
-
-With ``turns`` the agents take turns, one per step in group order from the first (``turn``, at the
-root: the index of the group whose turn it is): every other group's mask admits only its stay action,
-as execution with turns runs them (:func:`marl_restore.policies.execution.execute`).
 
 At the root: the shared ``reward``, ``done``/``terminated``/``truncated``, and per step
 ``restored_kw`` (served, OpenDSS), ``restored_weighted`` (the objective), ``violation`` (this
@@ -26,8 +22,7 @@ core loads, the paper's sum of restored P_ij over sum of P_ij), every step. ``re
 step's increase of that share instead, so an episode's undiscounted return is the share restored at
 its end: the evaluation's objective, not the time the load spent restored.
 A joint action that breaks a constraint is rolled back and rewarded with ``penalty`` (the paper's
-M) in both modes, so the grid never stays in a violating state; with ``end_on_violation`` the
-episode also terminates. Episodes start from the post-outage state and are truncated after
+M) in both modes, so the grid never stays in a violating state. Episodes start from the post-outage state and are truncated after
 ``horizon`` steps. With a scenario sampler each reset draws the next scenario of its (training)
 stream; masks, the budget screen, the joint oracle and every cache follow the active scenario.
 """
@@ -88,9 +83,8 @@ class RestorationEnv(EnvBase):
             (``power_flow``: the exact budget screen, then an OpenDSS solve per candidate flip, so the
             mask is exact; ``budget``: the screen alone, the remaining limits enforced by the joint
             check the repair step makes, ``is_joint_valid``, as in the paper's Algorithm 1);
-            ``single_agent`` (one group ``"central"`` controlling every breaker); ``noop`` (a
-            do-nothing action per group); ``penalty`` (reward M of a joint action that breaks a
-            constraint, which is rolled back); ``end_on_violation`` (such an action also terminates).
+            ``single_agent`` (one group ``"central"`` controlling every breaker); ``penalty`` (reward M
+            of a joint action that breaks a constraint, which is rolled back).
         grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
         scenario: a :class:`marl_restore.grid.scenario.ScenarioSampler`; each reset draws its next
             scenario (None: the grid's active one, the spec's case unless set otherwise).
@@ -114,8 +108,7 @@ class RestorationEnv(EnvBase):
             self.grid = RestorationGrid(grid, **dict(grid_kwargs or {}))
         self.config = config
         self.horizon, self.masked, self.single_agent = config.horizon, config.masked, config.single_agent
-        self.noop, self.penalty, self.end_on_violation = config.noop, config.penalty, config.end_on_violation
-        self.mask_check, self.opening, self.turns = config.mask_check, config.opening, config.turns
+        self.penalty, self.mask_check, self.opening = config.penalty, config.mask_check, config.opening
         self.sampler, self.episode_index = scenario, 0
         self.episode_stride = 1  # a worker of W draws scenarios index, index + W, ... (train.collection)
         self.selector = None  # joint action selection run where the env lives (collector workers): see _step
@@ -130,7 +123,7 @@ class RestorationEnv(EnvBase):
             for name in group_breakers:
                 if name in ROOT_KEYS:
                     raise SpecError(f"{g.spec.source}: microgrids: name '{name}' is reserved by the environment")
-        self.actions = JointActions(group_breakers, self.noop)
+        self.actions = JointActions(group_breakers)
         der_index = {name: i for i, name in enumerate(g.der_names)}
         group_ders = ({CENTRAL: list(range(len(g.der_names)))} if self.single_agent else
                       {mg.name: [der_index[d] for d in mg.ders] for mg in g.spec.microgrids})
@@ -163,8 +156,6 @@ class RestorationEnv(EnvBase):
             violation_count=Unbounded((1,), dtype=torch.int64),
             breaker_state=Binary(n, dtype=torch.int8),
         )
-        if self.turns:
-            self.observation_spec["turn"] = Categorical(len(self.group_names), (1,), dtype=torch.int64)
         self.action_spec = Composite(
             {k: Composite(action=Categorical(self.n_actions[k])) for k in self.group_names})
         self.reward_spec = Unbounded((1,), dtype=torch.float32)
@@ -187,8 +178,7 @@ class RestorationEnv(EnvBase):
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Per-group bool masks for ``state`` (default: the current state); all True when unmasked
-        (but for opening a closed breaker when ``opening`` is off: that action does not exist then);
-        with ``turns``, a group whose turn it is not may only stay."""
+        (but for opening a closed breaker when ``opening`` is off: that action does not exist then)."""
         current = self._current(state)
         if self.opening and not self.masked:
             masks = self.actions.masks(None)
@@ -198,18 +188,7 @@ class RestorationEnv(EnvBase):
                 feeder = feeder.copy()  # the cached mask stays as solved
                 feeder[1::2] &= ~np.asarray(current, dtype=bool)
             masks = self.actions.masks(feeder)
-        if self.turns:
-            acting = self.acting_group
-            for g in self.group_names:
-                if g != acting:
-                    masks[g] = torch.zeros_like(masks[g])
-                    masks[g][self.actions.stay(g, current)] = True
         return masks
-
-    @property
-    def acting_group(self) -> str | None:
-        """With ``turns``, the group whose turn the next step is; else None (every group acts)."""
-        return self.group_names[self._t % len(self.group_names)] if self.turns else None
 
     def joint_next_state(self, actions, state: Sequence[int] | torch.Tensor | None = None) -> tuple[int, ...]:
         """The breaker state after one joint action, without touching the env.
@@ -275,8 +254,6 @@ class RestorationEnv(EnvBase):
             violation_count=torch.tensor([self._violations]),
             breaker_state=state,
         )
-        if self.turns:
-            out["turn"] = torch.tensor([self.group_names.index(self.acting_group)])
         return TensorDict._new_unsafe(out, batch_size=(), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDict:
@@ -304,14 +281,9 @@ class RestorationEnv(EnvBase):
                 self.selector(tensordict.copy())
                 self.selector_probe = False
             chosen = self.selector(tensordict.copy())
-            for key in self.selector.out_keys:  # the actions, repair_rounds and (train.conflicts) the rejected
+            for key in self.selector.out_keys:  # the actions and repair_rounds
                 tensordict.get(key).copy_(chosen.get(key))
-        if self.turns:  # only the acting group's action counts; the others stay whatever they sent
-            acting = self.acting_group
-            nxt = self.joint_next_state({g: int(tensordict.get((g, "action"))) if g == acting else
-                                         self.actions.stay(g, self._state) for g in self.group_names})
-        else:
-            nxt = self.joint_next_state(tensordict)
+        nxt = self.joint_next_state(tensordict)
         result = self.grid.evaluate(nxt)
         violation = not result.feasible
         if violation:  # roll back: the state and its result stay
@@ -322,7 +294,7 @@ class RestorationEnv(EnvBase):
             self._state, self._result = nxt, result
             reward = (result.restored_weighted - level) / self._reward_total if self._reward_total > 0 else 0.0
         self._t += 1
-        terminated = violation and self.end_on_violation
+        terminated = False  # a violating action is rolled back; the episode goes on
         truncated = self._t >= self.horizon
         out = self._observe(violation)
         out.update(reward=torch.tensor([reward], dtype=torch.float32),

@@ -24,8 +24,8 @@ from ..optimum import feeder_file_digests
 from ..grid.scenario import Scenario, draw_scenario
 from ..viz.figures import sequence_csv, sequence_plot, training_curve
 from ..results import write_results
-from ..policies import GreedyLocal, LearnedPolicy, execute
-from ..policies.budget import screened
+from ..policies import LearnedPolicy
+from ..policies.recipe import executor
 from . import checkpoint as ckpt
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ class RunBook:
         self.counts = self._counts()
         self.start_clock()
         self.validation = self._validation_scenarios()
+        self.execute = executor(env, LearnedPolicy(agents), cfg.execution)  # as task=evaluate runs it
         self.bar = tqdm(total=cfg.train.episodes, desc=cfg.experiment_name, unit="ep", file=sys.stderr,
                         disable=not (cfg.train.progress and sys.stderr.isatty()), mininterval=1.0)
 
@@ -162,7 +163,7 @@ class RunBook:
         validation scenarios: mean share of each scenario's weighted load restored); keeps the
         best-checked weights. (Not the greedy heuristic baseline: the learned policy acting greedily.)"""
         if self.validation is None:
-            check = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            check = self.execute(fresh=False)
             value, rejected = check["restored_weighted"], check["rejected"]
             gap = self.gap(value)
             row = {"policy_weighted": value, "policy_rejected": rejected, "policy_gap": gap}
@@ -182,12 +183,9 @@ class RunBook:
         the env's active scenario is put back."""
         grid, active = self.env.grid, self.env.grid.scenario
         shares, rejected = [], 0
-        turns = self.cfg.train.check_execution != "joint"
-        priority = self.cfg.train.check_execution == "turns_priority"
-        fill = screened(self.env, GreedyLocal(self.env), True, priority) if turns else None
         for scenario in self.validation:
             grid.set_scenario(scenario)
-            result = execute(self.env, LearnedPolicy(self.agents), fresh=False, fill=fill, turns=turns)
+            result = self.execute(fresh=False)
             shares.append(result["restored_weighted"] / grid.total_weighted)
             rejected += result["rejected"]
         grid.set_scenario(active)
@@ -271,7 +269,7 @@ class RunBook:
         train_seconds = self.prior_seconds + time.perf_counter() - self.start
         self.checkpoint()
         if self.validation is None:
-            final = execute(self.env, LearnedPolicy(self.agents), fresh=False)
+            final = self.execute(fresh=False)
             final_value, rejected = final["restored_weighted"], final["rejected"]
         else:
             final_value, rejected = self.validate()
@@ -284,8 +282,7 @@ class RunBook:
         for agent in self.agents:  # the executed policy: Q-network weights only
             agent.save_policy(self.out / "policy" / f"{agent.name}.pt")
         self.env.grid.set_scenario(Scenario())  # the final evaluation is the spec's case (held-out sets: task=evaluate)
-        runs = [execute(self.env, LearnedPolicy(self.agents), fresh=True)
-                for _ in range(self.cfg.train.solution_repeats)]  # the same greedy sequence, timed again
+        runs = [self.execute(fresh=True) for _ in range(self.cfg.train.solution_repeats)]  # the same greedy sequence, timed again
         evaluation = runs[0]
         self.results.update({
             "restored_kw": evaluation["restored_kw"], "restored_weighted": evaluation["restored_weighted"],

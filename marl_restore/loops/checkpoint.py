@@ -33,7 +33,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ..config import Config, compose, merged
+from ..config import RUN_ONLY, Config, compose, matches, merged, other_tasks_keys
 from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -41,9 +41,8 @@ log = logging.getLogger(__name__)
 FORMAT = 1
 KEEP = 2  # complete checkpoints kept: the newest and the one before it
 PREFIX = "episode_"
-# keys a resumed run may take from the command line: where things are and how they are shown, not what is learned
-FREE = ("train.resume", "train.progress", "train.log_every", "train.torch_threads", "tracking.", "feeders.",
-        "optimum.cache", "plan", "policy", "fill", "turns", "scenarios.", "report.", "benchmark.", "map.")
+# keys a resumed run may take from the command line: where things are and how they are shown, and other tasks' keys
+FREE = RUN_ONLY + tuple(k + suffix for k in other_tasks_keys("train") for suffix in ("", "."))
 
 
 class CheckpointError(ConfigError):
@@ -208,7 +207,7 @@ def _flat(data, prefix: str = "") -> dict:
 
 
 def _free(key: str) -> bool:
-    return any(key == f or (f.endswith(".") and key.startswith(f)) for f in FREE)
+    return matches(key, FREE)
 
 
 def resume_config(cfg: Config) -> tuple[Config, Path, dict]:

@@ -30,8 +30,7 @@ def make_selector(env, cfg: Config, seed: int) -> JointEpsilonGreedy:
     tcfg = cfg.train
     repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
     return JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=seed,
-                              schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay), exploration=tcfg.exploration,
-                              changes=env.actions.changes if (repair is not None and tcfg.conflicts) else None)
+                              schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay))
 
 
 def worker_env(cfg: Config, index: int, workers: int):
@@ -47,21 +46,17 @@ def worker_env(cfg: Config, index: int, workers: int):
 
 
 class Epsilon(TensorDictModuleBase):
-    """Writes the current epsilon (a float64 buffer, sent to the workers with the weights) and
-    placeholders for what the env-side selector writes: ``repair_rounds`` and, per group of
-    ``rejected``, ``(group, "rejected")`` (``train.conflicts``)."""
+    """Writes the current epsilon (a float64 buffer, sent to the workers with the weights) and a
+    placeholder for what the env-side selector writes, ``repair_rounds``."""
 
-    def __init__(self, eps: float, rejected: tuple[str, ...] = ()):
+    def __init__(self, eps: float):
         super().__init__()
         self.register_buffer("eps", torch.tensor(eps, dtype=torch.float64))
-        self.rejected = tuple(rejected)
-        self.in_keys, self.out_keys = [], ["epsilon", "repair_rounds"] + [(g, "rejected") for g in self.rejected]
+        self.in_keys, self.out_keys = [], ["epsilon", "repair_rounds"]
 
     def forward(self, td):
         td.set("epsilon", self.eps.clone())
         td.set("repair_rounds", torch.zeros(1, dtype=torch.int64))
-        for g in self.rejected:
-            td.set((g, "rejected"), torch.tensor(-1, dtype=torch.int64))
         return td
 
 
@@ -79,10 +74,9 @@ def stacked_shapes(agents, batched: BatchedDQN | None):
     return [a.name for a in agents], n_act, shapes
 
 
-def acting_policy(names, n_actions, shapes, eps: float = 1.0, rejected: bool = False) -> TensorDictSequential:
-    """A worker's policy: zeros until the first weight update (``rejected``: ``train.conflicts``)."""
-    return TensorDictSequential(BatchedQValues(names, n_actions, [torch.zeros(s) for s in shapes]),
-                                Epsilon(eps, tuple(names) if rejected else ()))
+def acting_policy(names, n_actions, shapes, eps: float = 1.0) -> TensorDictSequential:
+    """A worker's policy: zeros until the first weight update."""
+    return TensorDictSequential(BatchedQValues(names, n_actions, [torch.zeros(s) for s in shapes]), Epsilon(eps))
 
 
 def agent_params(agents, shapes) -> list[torch.Tensor]:
@@ -103,10 +97,9 @@ class WorkerCollection:
         self.cfg, self.agents, self.batched, self.selector = cfg, agents, batched, selector
         self.workers = w = cfg.collector.workers
         names, n_actions, self.shapes = stacked_shapes(agents, batched)
-        rejected = selector.changes is not None
-        self.policy = acting_policy(names, n_actions, self.shapes, selector.eps, rejected)
+        self.policy = acting_policy(names, n_actions, self.shapes, selector.eps)
         self.refresh_local()
-        factory = functools.partial(acting_policy, names, n_actions, self.shapes, rejected=rejected)
+        factory = functools.partial(acting_policy, names, n_actions, self.shapes)
         envs = [functools.partial(worker_env, cfg, k, w) for k in range(w)]
         frames = w * env.horizon
         total = math.ceil(episodes / w) * frames

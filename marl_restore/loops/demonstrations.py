@@ -3,8 +3,7 @@
 A centralized teacher (the look-ahead greedy, its best of three rankings, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
-next breaker (a state the teacher itself checked); an agent with nothing left to close stays. With
-``env.turns`` the agent whose turn it is closes its first feasible breaker of the order. The
+next breaker (a state the teacher itself checked); an agent with nothing left to close stays. The
 episodes are stepped in the env, so their rewards, observations and masks are the env's own. Each
 agent keeps its part in a demonstration buffer of its own; its updates add a TD loss and a
 large-margin loss on a sample of it (:meth:`marl_restore.agents.dqn.DQNAgent.update`).
@@ -66,20 +65,6 @@ def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
     return stay
 
 
-def teacher_turn(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
-    """With ``env.turns``: the acting agent closes the first of its breakers in the teacher's order
-    that is feasible now, else stays; every other agent stays. ``pending``: updated in place."""
-    state = env.breaker_state
-    pending[:] = [b for b in pending if not state[b]]
-    joint = {g: env.actions.stay(g, state) for g in env.group_names}
-    g = env.acting_group
-    for b in (b for b in pending if b in env.group_breakers[g]):
-        move = {**joint, g: 2 * env.group_breakers[g].index(b)}
-        if env.grid.is_feasible(env.joint_next_state(move)):
-            return move
-    return joint
-
-
 def alternatives(env: RestorationEnv, group: str, action: int) -> torch.Tensor:
     """The actions the margin loss ranks below the teacher's: every one that does not lead where it
     does, masked-out ones included (execution has no mask: a close that does not fit must score below
@@ -100,7 +85,7 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     pending = teacher_order(cfg, env.grid)
 
     def teacher(td: TensorDictBase) -> TensorDictBase:
-        for g, a in (teacher_turn if env.turns else teacher_actions)(env, pending).items():
+        for g, a in teacher_actions(env, pending).items():
             td[g, "action"] = torch.tensor(a)
             td[g, "demo_alternatives"] = alternatives(env, g, a)
         return td

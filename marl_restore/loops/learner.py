@@ -59,7 +59,7 @@ def learn_from(batch, agents, tcfg: TrainConfig, penalty: float, batched: Batche
     ``warmup_frames`` (with ``batched``: every agent's step in one call, the weights then written back
     into the agents), per episode in the batch; the last loss per agent (empty before)."""
     for agent in agents:
-        agent.extend(batch, penalty if tcfg.refusals else None, penalty if tcfg.conflicts else None)
+        agent.extend(batch, penalty if tcfg.refusals else None)
     losses = {}
     if len(agents[0].buffer) >= tcfg.warmup_frames:
         for _ in range(tcfg.updates_per_episode * (batch.shape[0] if batch.ndim == 2 else 1)):

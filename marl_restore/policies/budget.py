@@ -1,4 +1,4 @@
-"""The local budget screen (``local_budget=true``): each agent skips the closes that its own
+"""The local budget screen: each agent skips the closes that its own
 measurements say its island cannot carry, instead of asking and being refused.
 
 DERs in one island share its demand in proportion to available kW, so every unit's output fraction
@@ -14,7 +14,7 @@ A close whose energized demand x (1 + ``margin``) exceeds ``(1 - f) x`` that bou
 and the voltage band are left to the execution check. Everything it reads is in the agent's ``local``
 observation and its microgrid's fixed layout.
 
-With ``priority`` (``fill=greedy_local_priority``) the screen holds back ordinary load only: a close
+With ``priority`` (``execution.fill=greedy_local_priority``) the screen holds back ordinary load only: a close
 whose energized load weighs more than the base weight 1 on average (a critical section, or a priority
 drawn by the scenario) is asked for even when the bound says it will not fit. The bound is a lower
 bound, and an agent that has energized nothing itself can vouch for little beyond its own DERs, so

@@ -87,9 +87,8 @@ def execute(env, choose: Choose, fresh: bool = True, seed: int = 0, fill: Choose
     """A decentralized restoration on ``env``'s grid and active scenario (``env``: the groups, action
     encoding and observations). ``fresh=False`` reads cached power flows: for learning curves;
     ``seed``: the back-off coins'; ``fill``: the turn-taking completion once everyone stays;
-    ``turns``: ``choose``'s agents take turns from the first step too (no joint actions, no back-off);
-    always on an env whose agents were trained taking turns (``env.turns``)."""
-    grid, turns = env.grid, turns or env.turns
+    ``turns``: ``choose``'s agents take turns from the first step too (no joint actions, no back-off)."""
+    grid = env.grid
     env.observer.refresh()  # the observations of the grid's active scenario
     check = _checker(grid, fresh)
     state = grid.post_outage_state

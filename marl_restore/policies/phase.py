@@ -1,4 +1,4 @@
-"""The own-phase screen (``phase_screen=true``): an agent whose inverter carries its island's unbalance
+"""The own-phase screen (``execution.phase_screen=true``): an agent whose inverter carries its island's unbalance
 skips the closes that its own phase measurements say would overload one of its phases, instead of
 asking and being refused.
 

@@ -36,6 +36,7 @@ from ..optimum import ScenarioOptima
 from ..optimum.plan import milp_plan
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import LocalBudget, screened
+from ..policies.recipe import default_recipe, executor
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
 from ..results import run_dir
@@ -48,24 +49,21 @@ BASELINES = (*GREEDY_PLANS, "greedy_local", "greedy_local_clock", "greedy_island
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
-    """(name, run function, the trained run's id or None): ``run()`` restores the grid's active scenario."""
+    """(name, run function, the trained run's id or None, the execution recipe or None): ``run()`` restores
+    the grid's active scenario."""
     source = cfg.policy
-    if cfg.fill != "none" and source in BASELINES:
-        raise ConfigError(f"fill: completes a learned policy, not policy={source}")
-    if cfg.turns and source in BASELINES:
-        raise ConfigError(f"turns: a learned policy's execution, not policy={source}")
-    if cfg.phase_screen and source in BASELINES:
-        raise ConfigError(f"phase_screen: screens a learned policy's closes, not policy={source}")
+    if cfg.execution is not None and source in BASELINES:
+        raise ConfigError(f"execution: the recipe runs a learned policy, not policy={source}")
     if source in GREEDY_PLANS:
         plan = GREEDY_PLANS[source]
         return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
-            plan(grid)), None
+            plan(grid)), None, None
     if source == "milp":
-        return source, lambda: milp_plan(cfg, grid), None
+        return source, lambda: milp_plan(cfg, grid), None, None
     env_cfg = cfg.env
     if source == "greedy_local":
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
-        return source, lambda: execute(env, GreedyLocal(env)), None
+        return source, lambda: execute(env, GreedyLocal(env)), None, None
     if source in ("greedy_local_clock", "greedy_island_clock"):  # the clock, then a completion; phase screens with per-phase limits
         env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
         per_phase = grid.spec.limits.der_rating == "per_phase"
@@ -75,7 +73,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         else:  # both behind the island's broadcast budget and reference phasors
             clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
                            for rule in (GreedyLocalClock(env), GreedyLocal(env)))
-        return source, lambda: execute(env, clock, fill=fill, turns=True), None
+        return source, lambda: execute(env, clock, fill=fill, turns=True), None, None
     if not source:
         raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")
     with store_calls(cfg.tracking.timeout):
@@ -91,18 +89,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     agents = make_agents(env, trained.agent)
     load_weights(agents, folder)
     run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else trained_run_id(folder)
-    if cfg.fill != "none" and env.observer.kind != "local":
-        raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
+    recipe = cfg.execution or trained.execution  # the run's own recipe unless the command line names one
+    if recipe is not None and recipe.fill != "none" and env.observer.kind != "local":
+        raise ConfigError(f"execution.fill: {recipe.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
-    if trained.env.turns and not cfg.turns:  # trained taking turns: executed so (execute), and recorded so
-        log.info("policy: %s was trained with env.turns=true; its agents take turns", source)
-        cfg.turns = True
-    fill = None if cfg.fill == "none" else screened(env, GreedyLocal(env), cfg.fill != "greedy_local",
-                                                    priority=cfg.fill == "greedy_local_priority")
-    budget = fill if hasattr(fill, "island_available") else None  # the learned closes share the fill's island bound
-    policy = phase_screened(env, LearnedPolicy(agents), cfg.phase_screen, budget)
-    fill = phase_screened(env, fill, cfg.phase_screen)
-    return "learned", lambda: execute(env, policy, fill=fill, turns=cfg.turns), run_id
+    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe or default_recipe()
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
@@ -114,7 +105,7 @@ def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
 def evaluate_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
-    name, run, trained_run = make_policy(cfg, grid)
+    name, run, trained_run, recipe = make_policy(cfg, grid)
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
     # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
     optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
@@ -143,8 +134,8 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['mean_gap']:.4f} (p95 {summary['p95_gap']:.4f}, worst {summary['worst_gap']:.4f}), "
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
-    results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
-               "turns": cfg.turns, "phase_screen": cfg.phase_screen,
+    results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
+               "execution": None if recipe is None else dataclasses.asdict(recipe),
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
                "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
     results.update(log_evaluation(cfg, results, out, grid.spec.name))

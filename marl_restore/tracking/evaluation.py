@@ -1,7 +1,7 @@
 """task=evaluate in MLflow: one run per evaluation, in the feeder's experiment beside the training runs.
 
 The run holds the aggregates of results.json as metrics (step 0), the evaluation's own settings as
-params (policy, fill, turns, the scenario distribution, split, count and seed, the optimum's options),
+params (policy, its execution recipe, the scenario distribution, split, count and seed, the optimum's options),
 and ``scenarios.csv`` and ``gap_distribution.png`` as artifacts. A learned policy's
 run is linked to its training run: tag ``trained_run_id`` always, and MLflow's parent link
 (``mlflow.parentRunId``: the UI nests it under the training run) when this store holds that run.
@@ -14,12 +14,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from ..config import Config
+from ..config import Config, ExecutionConfig, sections
+from ..policies.recipe import label
 from .store import Tracker, flat_params, store_calls, tracking_uri
 
 METRICS = ("mean_gap", "median_gap", "p95_gap", "worst_gap", "within_1pct", "violations", "rejected",
            "rejected_share", "solution_seconds_mean", "decision_seconds_mean", "optimum_seconds_mean", "scenarios")
-EVALUATION_KEYS = ("policy", "fill", "turns", "phase_screen", "feeder", "scenario", "scenarios", "optimum", "seed")
+EVALUATION_KEYS = tuple(k for k in sections("evaluate") if k not in ("task", "experiment_name", "feeders", "tracking"))
 
 
 def evaluation_params(cfg: Config) -> dict[str, str]:
@@ -47,8 +48,8 @@ def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> 
         tags["trained_run_id"] = trained
         if _parent_in_store(tracking_uri(cfg), trained, cfg.tracking.timeout):
             tags["mlflow.parentRunId"] = trained
-    name = f"evaluate {results['policy_kind']}" + (f" fill={cfg.fill}" if cfg.fill != "none" else "") + \
-        (" turns" if cfg.turns else "")
+    recipe = results.get("execution")
+    name = f"evaluate {results['policy_kind']}" + (f" {label(ExecutionConfig(**recipe))}" if recipe else "")
     with Tracker(cfg, experiment=feeder, run_name=name, tags=tags, directory=directory,
                  params=evaluation_params(cfg)) as tracker:
         tracker.log({f"evaluate/{k}": results[k] for k in METRICS}, step=0)

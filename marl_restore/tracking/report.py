@@ -28,7 +28,7 @@ from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 
-from ..config import Config
+from ..config import RUN_ONLY, Config, matches
 from ..errors import ConfigError
 from . import table
 from .store import check_store, process_alive, tracking_uri, uri_key
@@ -46,8 +46,7 @@ def open_store(cfg: Config) -> tuple[str, MlflowClient]:
 
 
 # params that do not change what a run learns: where things are, how they are shown, the seed (a group's axis)
-NOT_CONFIG = ("seed", "train.resume", "train.progress", "train.log_every", "train.torch_threads", "train.objective",
-              "train.solution_repeats", "tracking.", "feeders.", "optimum.")
+NOT_CONFIG = ("seed", "optimum.") + RUN_ONLY
 
 
 @functools.cache
@@ -64,7 +63,7 @@ def config_hash(params: dict[str, str]) -> str:
     runs with the same hash pool over seeds."""
     base = _base_params()
     kept = {k: v for k, v in params.items() if base.get(k) != v
-            and not any(k == n or (n.endswith(".") and k.startswith(n)) for n in NOT_CONFIG)}
+            and not matches(k, NOT_CONFIG)}
     return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 from mlflow.entities import LoggedModelOutput, Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
-from ..config import Config
+from ..config import Config, other_tasks_keys
 from ..errors import ConfigError
 from ..logs import quiet_mlflow
 
@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 quiet_mlflow()
 
 MAX_BATCH = 1000  # MLflow's limit of metrics per log_batch call
-UNUSED_IN_TRAINING = ("plan", "policy", "fill", "turns", "phase_screen", "scenarios", "report", "benchmark", "map")  # other tasks' keys
+UNUSED_IN_TRAINING = other_tasks_keys("train")
 # The logged model: not named like a run artifact folder (MLflow lists a run's "policy/" with a model "policy")
 MODEL_NAME, MODEL_TYPE = "dqn_policy", "marl_restore.dqn_policy"
 

@@ -1,5 +1,5 @@
-"""The local budget screen (fill=greedy_local_budget, and fill=greedy_local_priority) and the own-phase screen
-(phase_screen=true) on real IEEE123 power flows."""
+"""The local budget screen (and its priority variant, execution.fill=greedy_local_priority) and the own-phase screen
+(execution.phase_screen=true) on real IEEE123 power flows."""
 
 import random
 

@@ -22,20 +22,19 @@ def observation(n=5, d=1, **changes):
 
 
 def test_layout_gives_each_breaker_its_subtree_and_parent():
-    net = BreakerQNet(PARENTS, n_ders=1, hidden=[8], noop=False)
+    net = BreakerQNet(PARENTS, n_ders=1, hidden=[8])
     assert net.subtree[0].tolist() == [1, 1, 1, 1, 1] and net.subtree[2].tolist() == [0, 0, 1, 1, 1]
     assert net.subtree[3].tolist() == [0, 0, 0, 1, 0] and net.edge.tolist() == [1, 0, 0, 0, 0]
 
 
 def test_a_breaker_is_scored_from_its_own_features_its_subtree_and_the_agents_ders():
     torch.manual_seed(0)
-    net = BreakerQNet(PARENTS, n_ders=1, hidden=[16], noop=True)
+    net = BreakerQNet(PARENTS, n_ders=1, hidden=[16])
     base = net(observation())
-    assert base.shape == (2 * 5 + 1,)
+    assert base.shape == (2 * 5,)
     leaf = net(observation(demand=(4, 0.9)))  # leaf 4's demand: in the subtrees of 0, 1, 2 and 4, not 3's
     changed = (leaf - base).abs()[:10].view(5, 2).sum(-1) > 1e-7
     assert changed.tolist() == [True, True, True, False, True]
-    assert leaf[10] == base[10]  # the no-op reads only the DERs
     loaded = net(observation(output=(0, 0.95)))  # the island's loading reaches every breaker
     assert ((loaded - base).abs()[:10].view(5, 2).sum(-1) > 1e-7).all()
     batch = torch.stack([observation(), observation(demand=(4, 0.9))])

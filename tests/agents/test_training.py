@@ -46,7 +46,6 @@ def test_epsilon_schedule_matches_the_paper():
 def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
     state = data.draw(st.sampled_from(feasible_states))
     explore = data.draw(st.booleans())
-    mode = data.draw(st.sampled_from(["per_agent", "joint"]))
     masks = env.action_masks(state)
     td = TensorDict({"breaker_state": torch.tensor(state, dtype=torch.int8)}, batch_size=())
     for g in env.group_names:
@@ -55,7 +54,7 @@ def test_repair_always_returns_a_valid_joint_action(env, feasible_states, data):
         td.set((g, "action_mask"), masks[g])
     eps = 1.0 if explore else 0.0
     selector = JointEpsilonGreedy(env.group_names, env.actions.stay, env.is_joint_valid,
-                                  seed=data.draw(st.integers(0, 2**31)), schedule=(eps, eps, 0.0), exploration=mode)
+                                  seed=data.draw(st.integers(0, 2**31)), schedule=(eps, eps, 0.0))
     out = selector(td)
     actions = {g: int(out[g, "action"]) for g in env.group_names}
     assert env.is_joint_valid(actions, state)
@@ -278,32 +277,3 @@ def test_refusals_teach_what_the_mask_ruled_out():
     assert math.isfinite(agents[0].update())
 
 
-def test_conflicts_teach_what_execution_would_refuse(joint_conflict):
-    env = RestorationEnv("ieee13", horizon=10, mask_check="budget")
-    g1, g2 = env.group_names
-    state = env.grid.post_outage_state
-    changes = env.actions.changes
-    stay = {g: env.actions.stay(g, state) for g in (g1, g2)}
-    conflict = tuple(joint_conflict(env).values())
-    selector = JointEpsilonGreedy(env.group_names, env.actions.stay, env.is_joint_valid, schedule=(0.0, 0.0, 0.0),
-                                  changes=changes)
-    td = env.reset()
-    for g, a in zip((g1, g2), conflict):  # each agent's best is its half of a pair that fits alone, not together
-        td.set((g, "action_value"), torch.nn.functional.one_hot(torch.tensor(a), env.n_actions[g]).float())
-    out = selector(td.clone())
-    assert int(out["repair_rounds"]) > 0
-    assert (int(out[g1, "rejected"]), int(out[g2, "rejected"])) == conflict  # the first choices, which execution refuses
-    executed = {g: int(out[g, "action"]) for g in (g1, g2)}
-    assert env.is_joint_valid(executed, state) and tuple(executed.values()) != conflict
-    step = env.step(out).unsqueeze(0)
-    agents = make_agents(env, group_defaults(AgentConfig, "agent/dqn.yaml"))
-    for agent, action in zip(agents, conflict):
-        agent.extend(step, conflict_penalty=-1.0)
-        assert len(agent.buffer) == 2 and (agent.name, "rejected") not in agent.buffer[:].keys(True)
-        lesson = agent.buffer[1]
-        assert int(lesson[agent.action_key]) == action and float(lesson["next", "reward"]) == -1.0
-        assert torch.equal(lesson["next", agent.name, "observation"], step[0][agent.name, "observation"])  # rolled back
-    for g in (g1, g2):  # a first choice the repair keeps is no conflict
-        td.set((g, "action_value"), torch.nn.functional.one_hot(torch.tensor(stay[g]), env.n_actions[g]).float())
-    out = selector(td.clone())
-    assert int(out["repair_rounds"]) == 0 and int(out[g1, "rejected"]) == int(out[g2, "rejected"]) == -1

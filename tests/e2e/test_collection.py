@@ -35,8 +35,7 @@ def collect(cfg, episodes: int, workers: bool) -> list:
             for row in episodes_of(batch):
                 episode += 1
                 selector.step(episode)
-                rejected = [(g, "rejected") for g in env.group_names] if cfg.train.conflicts else []
-                out.append(row.select(*KEYS, *[(g, "action") for g in env.group_names], *rejected).clone())
+                out.append(row.select(*KEYS, *[(g, "action") for g in env.group_names]).clone())
             if workers:
                 collector.push()
     finally:
@@ -48,16 +47,13 @@ OVERRIDES = ["+experiment=ieee13_scenarios", "agent.network=mlp", "train.warmup_
              "train.updates_per_episode=3", "train.eps_max=0.5", "train.demonstrations=3"]  # greedy steps too: the weight sync counts
 
 
-@pytest.mark.parametrize("extra", [[], ["train.conflicts=true", "train.eps_max=1.0", "train.eps_decay=0.0"]], ids=["plain", "conflicts"])
-def test_one_worker_gives_the_in_process_results_exactly(extra):
-    cfg = compose(OVERRIDES + extra)
+def test_one_worker_gives_the_in_process_results_exactly():
+    cfg = compose(OVERRIDES)
     here, there = collect(cfg, 4, False), collect(cfg, 4, True)
     assert len(here) == len(there) == 4
     for a, b in zip(here, there):
         for key in a.keys(True, True):
             assert torch.equal(a[key], b[key]), key
-    if extra:  # the first choices the repair overruled came back from the worker too
-        assert any(bool((e[k] >= 0).any()) for e in there for k in e.keys(True, True) if k[-1] == "rejected")
 
 
 @pytest.mark.slow  # two spawned workers: ~40 s on 2 cores

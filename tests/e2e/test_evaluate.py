@@ -54,28 +54,23 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
     assert (tmp_path / "gap_distribution.png").stat().st_size > 5000
 
 
-def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
-    """fill=greedy_local (and its budget-screened variants) on the same scenarios: never less restored
-    than without (it only adds closes that pass the check), 0 violations; refused for a baseline."""
+def test_the_execution_recipe_completes_a_learned_policy_and_is_refused_for_a_baseline(trained, tmp_path, monkeypatch):
+    """The run's own recipe with no flags; the local greedy completion never restores less than the plain
+    joint steps (it only adds closes that pass the check); execution=turns 0 violations; refused for a baseline."""
     monkeypatch.chdir(tmp_path)
-    overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
-    names = ("greedy_local", "greedy_local_budget", "greedy_local_priority")
-    plain, *fills = (evaluate_task(compose(overrides + extra)) for extra in ([], *([f"fill={n}"] for n in names)))
-    for filled, name in zip(fills, names):
-        assert filled["fill"] == name and filled["violations"] == 0
-        for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
-            assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
-        assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
-    with pytest.raises(ConfigError, match="fill: completes a learned policy"):
-        evaluate_task(compose(["scenario=random", "policy=greedy", "fill=greedy_local"]))
-    taking_turns = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local"]))
-    assert taking_turns["turns"] and taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
-    with pytest.raises(ConfigError, match="turns: a learned policy's execution"):
-        evaluate_task(compose(["scenario=random", "policy=greedy_local", "turns=true"]))
-    screened = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local", "phase_screen=true"]))
-    assert screened["phase_screen"] and screened["violations"] == 0 and screened["scenarios"] == 5
-    with pytest.raises(ConfigError, match="phase_screen: screens a learned policy's closes"):
-        evaluate_task(compose(["scenario=random", "policy=greedy", "phase_screen=true"]))
+    overrides = ["task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
+    plain = evaluate_task(compose(overrides))
+    assert plain["execution"] == {"turns": False, "fill": "none", "phase_screen": False}  # the run trained joint
+    filled = evaluate_task(compose(overrides + ["execution=joint", "execution.fill=greedy_local_priority"]))
+    assert filled["execution"]["fill"] == "greedy_local_priority" and filled["violations"] == 0
+    for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
+        assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
+    taking_turns = evaluate_task(compose(overrides + ["execution=turns"]))
+    assert taking_turns["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
+    assert taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
+    for baseline in ("greedy", "greedy_local"):
+        with pytest.raises(ConfigError, match=f"execution: the recipe runs a learned policy, not policy={baseline}"):
+            evaluate_task(compose(["task=evaluate", "scenario=random", f"policy={baseline}", "execution=turns"]))
 
 
 def test_fill_takes_turns_and_bans_what_was_refused():
@@ -253,24 +248,39 @@ def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
     assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
 
 
-def test_checks_can_execute_the_policy_as_task_evaluate_turns_and_budget_does(tmp_path):
-    """train.check_execution changes what the checks measure, not the training."""
+def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, monkeypatch):
+    """execution=turns changes what the checks measure, not the training; the run records the recipe, and
+    task=evaluate of the run, with no flags, executes it so: on the checks' own validation scenarios it
+    restores what the check of the selected episode measured."""
     from mlflow.tracking import MlflowClient
 
-    histories = {}
-    for mode in ("joint", "turns_budget"):
+    from marl_restore.env import sampler
+    from marl_restore.grid import RestorationGrid
+
+    histories, runs = {}, {}
+    for mode in ("joint", "turns"):
         (tmp_path / mode).mkdir()
         proc = cli(tmp_path / mode, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
                    "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-                   f"train.check_execution={mode}")
+                   f"execution={mode}")
         assert proc.returncode == 0, proc.stderr[-3000:]
-        out = json.loads((tmp_path / mode / "run" / "results.json").read_text())
+        runs[mode] = json.loads((tmp_path / mode / "run" / "results.json").read_text())
         client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / mode}/mlflow.db")
-        histories[mode] = {key: [m.value for m in sorted(client.get_metric_history(out["mlflow_run_id"], key),
-                                                         key=lambda m: m.step)]
+        histories[mode] = {key: {m.step: m.value for m in client.get_metric_history(runs[mode]["mlflow_run_id"], key)}
                            for key in ("train/return", "check/policy_share")}
-    assert histories["joint"]["train/return"] == histories["turns_budget"]["train/return"]
-    assert histories["joint"]["check/policy_share"] != histories["turns_budget"]["check/policy_share"]
-    for mode in ("turns_budget", "turns_priority"):
-        with pytest.raises(ConfigError, match=f"train.check_execution: {mode} .* env.observation=local"):
-            compose(["+experiment=ieee13_masked", f"train.check_execution={mode}"])
+    assert histories["joint"]["train/return"] == histories["turns"]["train/return"]
+    assert histories["joint"]["check/policy_share"] != histories["turns"]["check/policy_share"]
+    monkeypatch.chdir(tmp_path)
+    cfg = compose(["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
+                   "scenarios.split=val", "scenarios.count=3"])
+    out = evaluate_task(cfg)
+    assert out["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
+    grid, draws = RestorationGrid("ieee13"), sampler(cfg, "val", 0)
+    shares = []
+    for i, row in enumerate(out["per_scenario"]):
+        draw_scenario(grid, draws, i)
+        shares.append(row["restored_weighted"] / grid.total_weighted)
+    selected = runs["turns"]["selected_episode"]
+    assert sum(shares) / 3 == pytest.approx(histories["turns"]["check/policy_share"][selected], abs=1e-9)
+    with pytest.raises(ConfigError, match="execution.fill: greedy_local_priority .* env.observation=local"):
+        compose(["+experiment=ieee13_masked", "execution=turns"])

@@ -32,8 +32,7 @@ def reference() -> RestorationGrid:
 
 @pytest.fixture(scope="module")
 def envs() -> dict:
-    return {(sa, noop): RestorationEnv("ieee13", single_agent=sa, noop=noop, horizon=10, seed=0)
-            for sa in (False, True) for noop in (False, True)}
+    return {sa: RestorationEnv("ieee13", single_agent=sa, horizon=10, seed=0) for sa in (False, True)}
 
 
 def play(env: RestorationEnv, joint_actions: list[dict]) -> list[dict]:
@@ -56,14 +55,12 @@ def play(env: RestorationEnv, joint_actions: list[dict]) -> list[dict]:
 def test_check_env_specs(single_agent, masked):
     env = RestorationEnv("ieee13", single_agent=single_agent, masked=masked, seed=0)
     check_env_specs(env)
-    check_env_specs(RestorationEnv(env.grid, single_agent=single_agent, masked=masked, noop=True, seed=1))
-    check_env_specs(RestorationEnv(env.grid, single_agent=single_agent, masked=masked, turns=True, seed=2))
 
 
 def test_groups_keys_and_sizes(envs):
-    multi, central, multi_noop = envs[False, False], envs[True, False], envs[False, True]
+    multi, central = envs[False], envs[True]
     assert multi.group_names == ["mg1", "mg2"]
-    assert multi.n_actions == {"mg1": 8, "mg2": 10} and multi_noop.n_actions == {"mg1": 9, "mg2": 11}
+    assert multi.n_actions == {"mg1": 8, "mg2": 10}
     assert central.group_names == ["central"] and central.n_actions == {"central": 18}
     td = multi.reset()
     assert td["mg1", "observation"].dtype == torch.float32 and td["mg1", "observation"].shape == (4,)
@@ -74,24 +71,24 @@ def test_groups_keys_and_sizes(envs):
 
 
 def test_masks_are_single_action_feasibility(envs, reference):
-    env = envs[False, True]
+    env = envs[False]
     # A feasible state where closing cb634 (mg1 action 4) alone overloads pv1's phase current.
     state = (0, 0, 0, 0, 0, 1, 1, 1, 0)
     masks = env.action_masks(state)
-    assert not masks["mg1"][4] and masks["mg1"][-1]  # the no-op is always valid
+    assert not masks["mg1"][4] and masks["mg1"][env.actions.stay("mg1", state)]  # staying is valid
     for group, breakers in env.group_breakers.items():
         for local, k in enumerate(breakers):
             for a, closed in ((2 * local, 1), (2 * local + 1, 0)):
                 nxt = list(state)
                 nxt[k] = closed
                 assert masks[group][a].item() == reference.evaluate_fresh(nxt).feasible, (group, a)
-    assert not envs[False, False].action_masks(state)["mg1"][4]
+    assert not envs[False].action_masks(state)["mg1"][4]
     unmasked = RestorationEnv(env.grid, masked=False)
     assert all(m.all() for m in unmasked.action_masks(state).values())
 
 
 def test_budget_masks_are_the_screen_alone(envs, reference):
-    exact = envs[False, False]
+    exact = envs[False]
     budget = RestorationEnv(exact.grid, mask_check="budget")
     rng = np.random.default_rng(1)
     for _ in range(30):
@@ -110,9 +107,9 @@ def test_budget_masks_are_the_screen_alone(envs, reference):
 
 
 @settings(max_examples=60, deadline=None)
-@given(data=st.data(), single_agent=st.booleans(), noop=st.booleans())
-def test_masked_random_play_never_leaves_the_feasible_set(envs, reference, data, single_agent, noop):
-    env = envs[single_agent, noop]
+@given(data=st.data(), single_agent=st.booleans())
+def test_masked_random_play_never_leaves_the_feasible_set(envs, reference, data, single_agent):
+    env = envs[single_agent]
     td = env.reset()
     for _ in range(env.horizon):
         state = tuple(td["breaker_state"].tolist())
@@ -157,21 +154,8 @@ def test_unmasked_violations_are_penalized_counted_and_rolled_back():
     assert env.reset()["violation_count"].item() == 0
 
 
-def test_end_on_violation_terminates():
-    env = RestorationEnv("ieee13", masked=False, single_agent=True, end_on_violation=True, horizon=20)
-    td = env.reset()
-    for a in (0, 2, 4, 6, 8, 10, 12, 14):
-        td["central", "action"] = torch.tensor(a)
-        td = env.step(td)
-        if td["next", "done"].item():
-            break
-        td = step_mdp(td)
-    assert a == 12 and td["next", "terminated"].item() and td["next", "violation"].item()
-    assert td["next", "breaker_state"].tolist() == [1] * 6 + [0, 0, 0]  # rolled back, not left violating
-
-
 def test_masked_env_rolls_back_a_jointly_invalid_action(envs):
-    env = envs[False, False]
+    env = envs[False]
     # From the post-outage state mg1 may close cb634 and mg2 cb675, but not both: pv1's phase current.
     td = env.reset()
     before = td["breaker_state"].tolist()
@@ -187,22 +171,23 @@ def test_masked_env_rolls_back_a_jointly_invalid_action(envs):
 
 
 def test_joint_oracle_inputs(envs):
-    env = envs[False, True]
+    env = envs[False]
     env.reset()
     state = [1, 0, 0, 0, 0, 0, 1, 0, 0]
     assert env.joint_next_state({"mg1": 1, "mg2": 0}, state) == (0, 0, 0, 0, 1, 0, 1, 0, 0)
-    assert env.joint_next_state([8, 10], torch.tensor(state)) == tuple(state)  # both no-ops
+    stays = [env.actions.stay(g, state) for g in env.group_names]
+    assert env.joint_next_state(stays, torch.tensor(state)) == tuple(state)  # both stay
     assert env.joint_next_state((torch.tensor(2), 8)) == (0, 1, 0, 0, 0, 0, 0, 0, 1)  # current state
     assert env.breaker_state == (0,) * 9  # the oracle never moves the env
     with pytest.raises(ValueError, match="outside"):
         env.joint_next_state({"mg1": 9, "mg2": 0})
     with pytest.raises(ValueError, match="lacks"):
         env.joint_next_state({"mg1": 0})
-    assert envs[True, False].joint_next_state([17], (0,) * 9) == (0,) * 9  # open the open cb675: unchanged
+    assert envs[True].joint_next_state([17], (0,) * 9) == (0,) * 9  # open the open cb675: unchanged
 
 
 def test_rand_action_respects_masks_and_seed(envs):
-    env = envs[False, False]
+    env = envs[False]
     td = env.reset()
     td["mg1", "action_mask"] = torch.tensor([False, False, True, False, False, False, False, True])
     picks = {env.rand_action(td.clone())["mg1", "action"].item() for _ in range(200)}

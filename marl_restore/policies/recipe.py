@@ -1,0 +1,42 @@
+"""One execution recipe (the ``execution`` config group), built the same way for ``task=evaluate`` and for
+training's checks, so the policy a run selects is the policy it is evaluated as.
+
+``joint`` (the paper's): every agent acts at each step, the joint action checked in OpenDSS before it is
+carried out. ``turns``: the agents take turns from the first step, then the local greedy completion with
+the budget screen on ordinary load (``fill=greedy_local_priority``), each behind the own-phase screen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from ..config import ExecutionConfig, group_defaults
+from .budget import screened
+from .execution import Choose, execute
+from .greedy import GreedyLocal
+from .phase import phase_screened
+
+DEFAULT = "joint"  # the recipe of a run that names none
+
+
+def default_recipe() -> ExecutionConfig:
+    return group_defaults(ExecutionConfig, f"execution/{DEFAULT}.yaml")
+
+
+def executor(env, choose: Choose, recipe: ExecutionConfig | None) -> Callable[..., dict]:
+    """``run(fresh=True, seed=0)``: ``choose`` (e.g. a :class:`~marl_restore.policies.LearnedPolicy`) executed
+    on ``env``'s active scenario as ``recipe`` says (None: :data:`DEFAULT`)."""
+    recipe = recipe or default_recipe()
+    fill = None if recipe.fill == "none" else screened(env, GreedyLocal(env), True, priority=True)
+    policy = phase_screened(env, choose, recipe.phase_screen, bound=fill)  # the closes share the fill's island bound
+    fill = phase_screened(env, fill, recipe.phase_screen)
+    return lambda fresh=True, seed=0: execute(env, policy, fresh=fresh, seed=seed, fill=fill, turns=recipe.turns)
+
+
+def label(recipe: ExecutionConfig | None) -> str:
+    """A short name of the recipe: ``joint``, ``turns`` or its keys where they differ from both."""
+    recipe = recipe or default_recipe()
+    for name in ("joint", "turns"):
+        if recipe == group_defaults(ExecutionConfig, f"execution/{name}.yaml"):
+            return name
+    return ",".join(f"{k}={v}" for k, v in vars(recipe).items())

@@ -52,7 +52,7 @@ train:
                             #   | turns_priority: the same with fill=greedy_local_priority
   target_gap: 0.01     # optimality gap that counts as converged (episodes_to_converge)
   checkpoint_every: 50   # episodes between resumable checkpoints (0: only at the end and when a stop is requested)
-  resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (README)
+  resume: null         # RUN_DIR or runs:/RUN_ID: continue that run from its newest good checkpoint (docs/running.md)
   log_every: 25        # episodes per batched MLflow write
   torch_threads: 1
   solution_repeats: 5  # solution_seconds: median over this many timings of the decentralized sequence (fresh solves)

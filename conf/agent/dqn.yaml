@@ -11,7 +11,7 @@ k_max: 100
 tau: 0.01              # soft update rate
 grad_clip: 10.0
 batched: false         # true: every agent's Q-network and target trained in one batched call (stacked, padded
-                       #   parameters; 4-5x faster updates, the same steps up to float rounding, so a run drifts
-                       #   from the per-agent one); false: one DQNLoss per agent after another (the committed figures)
+                       #   parameters; the same steps up to float rounding, so a run drifts
+                       #   from the per-agent one); false: one DQNLoss per agent after another
 network: mlp           # mlp: one MLP over the observation (the paper) | breakers: one small MLP shared by the
                        #   agent's breakers scores each from its own features (env.observation=local; agents/networks.py)

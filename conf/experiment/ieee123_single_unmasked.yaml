@@ -6,7 +6,7 @@ defaults:
 task: train
 experiment_name: ieee123_single_unmasked
 env:
-  horizon: 75   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run (README)
+  horizon: 75   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run
   masked: false
   single_agent: true
 train:

@@ -6,7 +6,7 @@ defaults:
 task: train
 experiment_name: ieee13_single_masked
 env:
-  horizon: 20   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run (README)
+  horizon: 20   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run
   masked: true
   single_agent: true
 train:

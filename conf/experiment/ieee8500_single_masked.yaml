@@ -6,13 +6,13 @@ defaults:
 task: train
 experiment_name: ieee8500_single_masked
 env:
-  horizon: 150   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run (README)
+  horizon: 150   # the multi-agent horizon x agents: the same breaker switchings per episode as the multi-agent run
   masked: true
   mask_check: budget   # masks from the exact budget screen; the repair's joint check runs OpenDSS
   single_agent: true
 train:
   episodes: 2000
   eps_decay: 0.003
-  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64 (half the time, the same gaps)
+  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64
 agent:
   batch_size: 128

@@ -12,6 +12,6 @@ env:
 train:
   episodes: 2000
   eps_decay: 0.003
-  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64 (half the time, the same gaps)
+  updates_per_episode: 5   # fewer, larger gradient steps than the default 10 x 64
 agent:
   batch_size: 128

@@ -8,7 +8,7 @@ defaults:
   - _self_
 partition: null      # sbatch --partition; null = the cluster's default partition
 account: null        # sbatch --account, where the cluster charges a project
-timeout_min: 120     # wall time per job (the README: IEEE8500 masked trains in ~15 min on a shared core)
+timeout_min: 120     # wall time per job, minutes
 cpus_per_task: 1     # training is single-threaded (train.torch_threads=1)
 mem_gb: 4            # per job; see `sacct -j JOBID -o MaxRSS` after a first run to trim it
 array_parallelism: 32   # jobs of the array running at once

@@ -204,6 +204,10 @@ class MapConfig:
     state: str = choice("optimum", "post_outage", "none")
 
 
+# policy= names that are not a trained run (marl_restore/tasks/evaluate.py)
+BASELINE_POLICIES = ("greedy", "greedy_multi", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
+
+
 def section(*tasks: str, default: Any = MISSING) -> Any:
     """A top-level key read by these tasks (``"*"``: every task)."""
     return field(default=default, metadata={"tasks": tasks})
@@ -232,10 +236,18 @@ class Config:
     map: MapConfig = section("feeder_map")
 
     def check(self) -> str | None:
+        """The checks across sections, before any work."""
+        learns = self.task in ("train", "benchmark")
         if self.task == "train" and self.execution is not None and self.execution.fill != "none" \
                 and self.env.observation != "local":
             return (f"execution.fill: {self.execution.fill} reads the local observation, which needs "
                     f"env.observation=local (got {self.env.observation})")
+        if self.task == "evaluate" and self.execution is not None and self.policy in BASELINE_POLICIES:
+            return f"execution: the recipe runs a learned policy, not policy={self.policy}"
+        if learns and self.agent.network == "breakers" and self.env.observation != "local":
+            return "agent.network: breakers reads the local observation, which needs env.observation=local"
+        if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):
+            return f"collector: worker collectors ship MLP weights only, not agent.network={self.agent.network}"
 
 
 # where things are and how a run is shown or resumed, not what it computes (a resumed run may change them)

@@ -14,7 +14,6 @@ from torchrl.collectors import Collector
 from ..agents import make_agents
 from ..agents.batched import BatchedDQN, BatchedQValues
 from ..config import Config, TrainConfig
-from ..errors import ConfigError
 from .collection import WorkerCollection, make_selector
 
 log = logging.getLogger(__name__)
@@ -37,8 +36,6 @@ def make_learner(env, cfg: Config, episodes: int | None = None):
     selector = make_selector(env, cfg, cfg.seed)
     episodes = tcfg.episodes if episodes is None else episodes
     if cfg.collector.workers > 1 or cfg.collector.backend != "local":  # the selector runs in each worker's env
-        if cfg.agent.network != "mlp":
-            raise ConfigError(f"collector: worker collectors ship MLP weights only, not agent.network={cfg.agent.network}")
         return agents, selector, WorkerCollection(env, cfg, agents, batched, selector, episodes), batched
     q_values = [BatchedQValues.of(batched)] if batched else [a.actor for a in agents]
     policy = TensorDictSequential(*q_values, selector)

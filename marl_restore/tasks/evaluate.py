@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import Config
+from ..config import BASELINE_POLICIES, Config
 from ..env import RestorationEnv, sampler
 from ..errors import ConfigError
 from ..grid import RestorationGrid
@@ -45,15 +45,13 @@ from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
 
-BASELINES = (*GREEDY_PLANS, "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
+BASELINES = BASELINE_POLICIES
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
     """(name, run function, the trained run's id or None, the execution recipe or None): ``run()`` restores
     the grid's active scenario."""
     source = cfg.policy
-    if cfg.execution is not None and source in BASELINES:
-        raise ConfigError(f"execution: the recipe runs a learned policy, not policy={source}")
     if source in GREEDY_PLANS:
         plan = GREEDY_PLANS[source]
         return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(

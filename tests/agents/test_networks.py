@@ -60,6 +60,7 @@ def test_agents_with_breaker_networks_learn_through_dqn_loss():
 @pytest.mark.parametrize("overrides, message", [
     (["agent.network=breakers", "agent.batched=true"], "agent.batched"),
     (["agent.network=breakers", "env.observation=paper"], "env.observation=local"),
+    (["agent.network=breakers", "collector.workers=2"], "collector: worker collectors ship MLP weights only"),
 ])
 def test_a_breaker_network_without_what_it_needs_is_one_config_error(overrides, message):
     with pytest.raises(ConfigError, match=message):

@@ -97,6 +97,20 @@ class PowerFlow:
         return out
 
 
+    def base_section_phase_power(self) -> np.ndarray:
+        """:meth:`section_phase_power` with every breaker closed, in the spec's own case (base demand): each
+        section's per-phase layout of load, as an operator knows it; solved once per grid, the active
+        scenario kept."""
+        if getattr(self, "_base_phase_power", None) is None:
+            active = self.scenario
+            self.set_scenario(type(active)())
+            try:
+                self._base_phase_power = self.section_phase_power((1,) * len(self.breaker_names))
+            finally:
+                self.set_scenario(active)
+                self.reset()
+        return self._base_phase_power
+
     def section_phase_power(self, state) -> np.ndarray:
         """Complex power (kW + j kvar) flowing into each section per phase (columns: phases 1-3) from
         outside it (breakers, ties, DER units) in a fresh solve of ``state``: what the section's loads,

@@ -46,25 +46,18 @@ class PhaseScreen(Screen):
                               "not per phase")
         self.env, self.choose, self.island = env, choose, island
         self.bound = bound if bound is not None else (choose if hasattr(choose, "island_available") else None)
-        scenario = grid.scenario
-        grid.set_scenario(type(scenario)())
-        self.base_kw = self._section_kw(grid)
-        self.flows = grid.section_phase_power((1,) * len(grid.breaker_names))  # kVA per section and phase
-        grid.set_scenario(scenario)
-        grid.reset()
+        self.base_kw = np.bincount(grid.load_section, weights=grid.base_load_kw, minlength=grid.n_sections)
+        self.flows = grid.base_section_phase_power()  # kVA per section and phase
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
         self.layout = OwnLayout(env)
         self._units: tuple = (None, None)  # (state, per own DER: its reference phasors or None)
         self.refresh()
 
-    @staticmethod
-    def _section_kw(grid) -> np.ndarray:
-        return np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
-
     def refresh(self) -> None:
         """The active scenario's per-phase demand: the base flows scaled by each section's demand."""
-        kw = self._section_kw(self.env.grid)
+        grid = self.env.grid
+        kw = np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
         scale = np.divide(kw, self.base_kw, out=np.zeros_like(kw), where=self.base_kw > 0)
         self.demand = self.flows * scale[:, None]
         self._units = (None, None)

@@ -157,3 +157,16 @@ def test_screened_fill_asks_less_in_vain_and_stays_safe():
             refused[name] += result["rejected"]
     env.grid.set_scenario(Scenario())
     assert refused["screened"] < refused["plain"]
+
+
+def test_building_a_phase_screen_keeps_the_grids_active_scenario(shared_grid):
+    """The screen reads the sections' fixed per-phase layout from the grid (solved once in the spec's own
+    case); the scenario the env is running stays active, its demand as it was."""
+    env = RestorationEnv(shared_grid("ieee13"), observation="local")
+    grid = env.grid
+    scenario = draw_scenario(grid, SCENARIOS, 3)
+    demand = grid.load_rated_kw.copy()
+    screen = PhaseScreen(env, GreedyLocal(env))
+    assert grid.scenario is scenario and np.array_equal(grid.load_rated_kw, demand)
+    assert PhaseScreen(env, GreedyLocal(env)).flows is screen.flows  # the layout is solved once per grid
+    grid.set_scenario(Scenario())

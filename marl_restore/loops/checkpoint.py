@@ -3,8 +3,9 @@ read back without running code.
 
 A checkpoint is a folder ``<run dir>/checkpoints/episode_NNNNNNN/`` holding ``state.pt`` (agents' Q and
 target networks, optimizers, target updaters, replay buffers; the selector's generator and epsilon;
-the env's episode index and generator; with worker processes, each worker's selector generator;
-torch, numpy and python RNG states; the run's history, counters and best-checked policy), ``config.yaml`` (the resolved config it trained
+the env's episode index and generator; with worker processes each worker's selector generator and,
+with ``collector.overlap``, the weights of the batch in flight; torch, numpy and python RNG states;
+the run's history, counters and best-checked policy), ``config.yaml`` (the resolved config it trained
 with) and, written last, ``manifest.json`` (format, episode, the case's fingerprint, the MLflow run,
 the SHA-256 of the other files). It is written into a temporary folder and renamed into place; the
 two newest complete checkpoints are kept, so a kill while writing leaves the previous one whole.
@@ -33,7 +34,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ..config import Config, compose, merged
+from ..config import RUN_ONLY, Config, compose, matches, merged, other_tasks_keys
 from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -41,9 +42,8 @@ log = logging.getLogger(__name__)
 FORMAT = 1
 KEEP = 2  # complete checkpoints kept: the newest and the one before it
 PREFIX = "episode_"
-# keys a resumed run may take from the command line: where things are and how they are shown, not what is learned
-FREE = ("train.resume", "train.progress", "train.log_every", "train.torch_threads", "tracking.", "feeders.",
-        "optimum.cache", "plan", "policy", "fill", "turns", "scenarios.", "report.", "benchmark.", "map.")
+# keys a resumed run may take from the command line: where things are and how they are shown, and other tasks' keys
+FREE = RUN_ONLY + tuple(k + suffix for k in other_tasks_keys("train") for suffix in ("", "."))
 
 
 class CheckpointError(ConfigError):
@@ -208,7 +208,7 @@ def _flat(data, prefix: str = "") -> dict:
 
 
 def _free(key: str) -> bool:
-    return any(key == f or (f.endswith(".") and key.startswith(f)) for f in FREE)
+    return matches(key, FREE)
 
 
 def resume_config(cfg: Config) -> tuple[Config, Path, dict]:

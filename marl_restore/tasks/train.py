@@ -21,6 +21,7 @@ from ..loops.collection import WorkerCollection
 from ..loops.demonstrations import demonstrations
 from ..loops.learner import episodes_of, learn_from, make_learner, seed_everything
 from ..optimum import optimum_from_config
+from ..policies.recipe import default_recipe
 from ..results import run_dir
 from ..tracking import Tracker
 
@@ -57,9 +58,6 @@ def resumed(cfg: Config):
     if cfg.collector.backend != "local":
         raise ConfigError("train.resume: the run collected with collector=ray; resume continues in-process and "
                           "local worker runs only")
-    if cfg.env.end_on_violation:
-        raise ConfigError("train.resume: the run trained with env.end_on_violation=true, whose checkpoints can fall "
-                          "inside an episode; those do not resume")
     state = ckpt.load_state(path)
     if cfg.collector.workers > 1 and "workers" not in state:
         raise ckpt.CheckpointError(f"train.resume: {path} holds no worker state (written before worker runs resumed)")
@@ -72,6 +70,7 @@ def train_task(cfg: Config) -> dict:
     resume = resumed(cfg) if cfg.train.resume else None
     if resume is not None:
         cfg, path, manifest, state = resume
+    cfg.execution = cfg.execution or default_recipe()  # recorded in config.yaml: task=evaluate runs it so
     stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)

@@ -43,8 +43,8 @@ def collect(cfg, episodes: int, workers: bool) -> list:
     return out
 
 
-OVERRIDES = ["+experiment=ieee13_scenarios", "collector.overlap=false", "agent.network=mlp", "train.warmup_frames=10", "train.eps_decay=1.0",
-             "train.updates_per_episode=3", "train.eps_max=0.5", "train.demonstrations=3"]  # greedy steps too: the weight sync counts
+OVERRIDES = ["+experiment=ieee13_scenarios", "collector.overlap=false", "agent.network=mlp", "train.warmup_frames=10",
+             "train.eps_decay=1.0", "train.updates_per_episode=3", "train.eps_max=0.5", "train.demonstrations=3"]  # greedy steps too: the weight sync counts
 
 
 def test_one_worker_gives_the_in_process_results_exactly():

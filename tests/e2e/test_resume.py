@@ -27,8 +27,9 @@ TIMING = {"train_seconds", "solution_seconds", "resumed_from"}
 
 
 def train_in(folder: Path, uri: str, *overrides: str, stop_at: int | None = None, base=None) -> dict:
-    """train_task in-process with ``folder`` as the run directory, ``base`` (default SHORT) then ``overrides``; ``stop_at``: a real SIGTERM to this
-    process while episode ``stop_at`` learns (the handler finishes the episode, checkpoints, stops)."""
+    """train_task in-process with ``folder`` as the run directory, ``base`` (default SHORT) then ``overrides``;
+    ``stop_at``: a real SIGTERM to this process while episode ``stop_at`` learns (the handler finishes the
+    episode, checkpoints, stops)."""
     folder.mkdir(parents=True, exist_ok=True)
     learn, calls = train_module.learn_from, []
 
@@ -328,10 +329,11 @@ def test_sigkill_of_a_batched_run_with_demonstrations_then_resume_is_bit_for_bit
 
 @pytest.mark.slow
 def test_sigkill_of_a_two_worker_run_then_resume_is_bit_for_bit(tmp_path, marl_cli):
-    """Two worker processes: batches stack the workers' episodes in worker order and each worker's
-    selector generator travels with its data, so collection is deterministic and resumes exactly."""
-    kill_and_resume(tmp_path, marl_cli, [*SCALED, "train.episodes=16", "collector.workers=2",
-                                         "train.checkpoint_every=1", "train.log_every=1"], random.Random().randint(3, 11))
+    """Two worker processes (collector.overlap, the default: a batch in flight at each checkpoint): batches
+    stack the workers' episodes in worker order and each worker's selector generator travels with its
+    data, so collection is deterministic and resumes exactly."""
+    kill_and_resume(tmp_path, marl_cli, [*SCALED, "train.episodes=16", "collector.workers=2", "train.checkpoint_every=1",
+                                         "train.log_every=1"], random.Random().randint(3, 11))
 
 
 def test_a_resume_on_another_case_or_with_a_changed_key_is_one_error_line(stopped, tmp_path, marl_cli):

@@ -10,8 +10,7 @@ defaults:
   - scenario: fixed  # fixed: the spec's one outage | random: a fresh outage scenario per episode
   - agent: dqn
   - collector: local # local: in-process (workers=1) or worker processes | ray: TorchRL's Ray collector
-  - execution: null  # how a policy is run (training's checks, task=evaluate): joint | turns; null: joint in
-                     #   training, the trained run's own recipe in task=evaluate
+  - execution: default  # how a policy is run (training's checks, task=evaluate): default | joint | turns
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders

@@ -77,11 +77,16 @@ class ScenarioConfig:
 
 @dataclass
 class ExecutionConfig:
-    """How a policy is run, at evaluation and in training's checks alike (marl_restore/policies/recipe.py)."""
+    """How a policy is run, at evaluation and in training's checks alike (marl_restore/policies/recipe.py);
+    a key left unset (None) is the trained run's own in task=evaluate, the ``joint`` recipe's in training."""
 
-    turns: bool = MISSING  # the agents take turns from the first step (no joint actions)
-    fill: str = choice("none", "greedy_local_priority")  # the turn-taking completion once every agent stays
-    phase_screen: bool = MISSING  # an agent skips the closes its own phase measurements say would overload it
+    turns: Optional[bool] = MISSING  # the agents take turns from the first step (no joint actions)
+    fill: Optional[str] = choice("none", "greedy_local_priority", optional=True)  # the completion once every agent stays
+    phase_screen: Optional[bool] = MISSING  # an agent skips the closes its own phase measurements say would overload it
+
+    def given(self) -> dict:
+        """The keys set."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 @dataclass
@@ -220,7 +225,7 @@ class Config:
     experiment_name: str = section("*")
     plan: Optional[str] = section("check")
     policy: Optional[str] = section("evaluate")
-    execution: Optional[ExecutionConfig] = section("train", "evaluate", default=None)  # None: joint in training, the trained run's own recipe in evaluation
+    execution: ExecutionConfig = section("train", "evaluate")
     feeder: FeederConfig = section("*")
     feeders: FeedersConfig = section("*")
     env: EnvConfig = section("train", "evaluate", "benchmark")
@@ -238,11 +243,10 @@ class Config:
     def check(self) -> str | None:
         """The checks across sections, before any work."""
         learns = self.task in ("train", "benchmark")
-        if self.task == "train" and self.execution is not None and self.execution.fill != "none" \
-                and self.env.observation != "local":
+        if self.task == "train" and self.execution.fill not in (None, "none") and self.env.observation != "local":
             return (f"execution.fill: {self.execution.fill} reads the local observation, which needs "
                     f"env.observation=local (got {self.env.observation})")
-        if self.task == "evaluate" and self.execution is not None and self.policy in BASELINE_POLICIES:
+        if self.task == "evaluate" and self.execution.given() and self.policy in BASELINE_POLICIES:
             return f"execution: the recipe runs a learned policy, not policy={self.policy}"
         if learns and self.agent.network == "breakers" and self.env.observation != "local":
             return "agent.network: breakers reads the local observation, which needs env.observation=local"

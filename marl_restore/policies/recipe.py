@@ -8,6 +8,7 @@ the budget screen on ordinary load (``fill=greedy_local_priority``), each behind
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 from ..config import ExecutionConfig, group_defaults
@@ -23,10 +24,15 @@ def default_recipe() -> ExecutionConfig:
     return group_defaults(ExecutionConfig, f"execution/{DEFAULT}.yaml")
 
 
+def resolved(given: ExecutionConfig, base: ExecutionConfig | None = None) -> ExecutionConfig:
+    """``base`` (None: :data:`DEFAULT`'s recipe; a trained run's, in task=evaluate) with the keys ``given`` sets."""
+    return dataclasses.replace(resolved(base) if base is not None else default_recipe(), **given.given())
+
+
 def executor(env, choose: Choose, recipe: ExecutionConfig | None) -> Callable[..., dict]:
     """``run(fresh=True, seed=0)``: ``choose`` (e.g. a :class:`~marl_restore.policies.LearnedPolicy`) executed
-    on ``env``'s active scenario as ``recipe`` says (None: :data:`DEFAULT`)."""
-    recipe = recipe or default_recipe()
+    on ``env``'s active scenario as ``recipe`` says (its unset keys and None: :data:`DEFAULT`'s)."""
+    recipe = resolved(recipe or ExecutionConfig(None, None, None))
     fill = None if recipe.fill == "none" else screened(env, GreedyLocal(env), True, priority=True)
     policy = phase_screened(env, choose, recipe.phase_screen, bound=fill)  # the closes share the fill's island bound
     fill = phase_screened(env, fill, recipe.phase_screen)
@@ -35,7 +41,7 @@ def executor(env, choose: Choose, recipe: ExecutionConfig | None) -> Callable[..
 
 def label(recipe: ExecutionConfig | None) -> str:
     """A short name of the recipe: ``joint``, ``turns`` or its keys where they differ from both."""
-    recipe = recipe or default_recipe()
+    recipe = resolved(recipe or ExecutionConfig(None, None, None))
     for name in ("joint", "turns"):
         if recipe == group_defaults(ExecutionConfig, f"execution/{name}.yaml"):
             return name

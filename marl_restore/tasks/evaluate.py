@@ -36,7 +36,7 @@ from ..optimum import ScenarioOptima
 from ..optimum.plan import milp_plan
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import LocalBudget, screened
-from ..policies.recipe import default_recipe, executor
+from ..policies.recipe import executor, resolved
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
 from ..results import run_dir
@@ -87,11 +87,11 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     agents = make_agents(env, trained.agent)
     load_weights(agents, folder)
     run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else trained_run_id(folder)
-    recipe = cfg.execution or trained.execution  # the run's own recipe unless the command line names one
-    if recipe is not None and recipe.fill != "none" and env.observer.kind != "local":
+    recipe = resolved(cfg.execution, trained.execution)  # the run's own, but for the keys the command line sets
+    if recipe.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"execution.fill: {recipe.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
-    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe or default_recipe()
+    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:

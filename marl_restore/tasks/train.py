@@ -21,7 +21,7 @@ from ..loops.collection import WorkerCollection
 from ..loops.demonstrations import demonstrations
 from ..loops.learner import episodes_of, learn_from, make_learner, seed_everything
 from ..optimum import optimum_from_config
-from ..policies.recipe import default_recipe
+from ..policies.recipe import resolved
 from ..results import run_dir
 from ..tracking import Tracker
 
@@ -67,7 +67,7 @@ def train_task(cfg: Config) -> dict:
     resume = resumed(cfg) if cfg.train.resume else None
     if resume is not None:
         cfg, path, manifest, state = resume
-    cfg.execution = cfg.execution or default_recipe()  # recorded in config.yaml: task=evaluate runs it so
+    cfg.execution = resolved(cfg.execution)  # recorded in config.yaml: task=evaluate runs it so
     stop = StopRequest()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.train.torch_threads)

@@ -271,8 +271,9 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, 
     assert histories["joint"]["train/return"] == histories["turns"]["train/return"]
     assert histories["joint"]["check/policy_share"] != histories["turns"]["check/policy_share"]
     monkeypatch.chdir(tmp_path)
-    cfg = compose(["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
-                   "scenarios.split=val", "scenarios.count=3"])
+    overrides = ["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
+                 "scenarios.split=val", "scenarios.count=3"]
+    cfg = compose(overrides)
     out = evaluate_task(cfg)
     assert out["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
     grid, draws = RestorationGrid("ieee13"), sampler(cfg, "val", 0)
@@ -282,5 +283,7 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, 
         shares.append(row["restored_weighted"] / grid.total_weighted)
     selected = runs["turns"]["selected_episode"]
     assert sum(shares) / 3 == pytest.approx(histories["turns"]["check/policy_share"][selected], abs=1e-9)
+    one_key = evaluate_task(compose([*overrides, "execution.phase_screen=false"]))  # the run's recipe but one key
+    assert one_key["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": False}
     with pytest.raises(ConfigError, match="execution.fill: greedy_local_priority .* env.observation=local"):
         compose(["+experiment=ieee13_masked", "execution=turns"])

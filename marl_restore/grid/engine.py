@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import BoundReads
 from .circuit import Circuit
 from .powerflow import GridResult, PowerFlow, violation
 from .scenario import Scenario
@@ -32,7 +33,7 @@ from .spec import FeederSpec, load_spec
 __all__ = ["GridResult", "RestorationGrid"]
 
 
-class RestorationGrid(PowerFlow, Circuit):
+class RestorationGrid(PowerFlow, BoundReads, Circuit):
     """A feeder spec compiled into its own OpenDSS engine, evaluated per breaker state with caches."""
 
     def __init__(self, spec: FeederSpec | str | Path, *, feeders_root: str | None = None,

@@ -7,7 +7,8 @@ import pytest
 import yaml
 
 from marl_restore.grid import RestorationGrid, SpecError, load_spec, parse_spec
-from marl_restore.cases.partition import build, render
+from marl_restore.cases.partition import build
+from marl_restore.cases.render import render
 from marl_restore.grid.scenario import Scenario, ScenarioSampler, draw_scenario
 from marl_restore.grid.spec import spec_path
 from marl_restore.viz.maps import draw_feeder_map

@@ -75,6 +75,8 @@ tracking:
 report:                # task=report: Table I, figures and report.csv from the MLflow store (tracking.uri)
   feeders: [ieee13, ieee123, ieee8500]   # MLflow experiments (one per feeder); Table I rows of absent ones show as missing
   dir: null            # the report folder (report.md, report.csv, PNGs); null = the Hydra run directory
+  standings: true      # also write standings.md there: per feeder and held-out test scenario set, the newest task=evaluate run of each policy
+  readme: false        # true: rewrite the table between README.md's <!-- standings:begin --> and <!-- standings:end --> lines (README.md of the current directory)
 
 feeders:
   root: null         # folder holding 13Bus/ 123Bus/ 8500-Node/; null = $MARL_RESTORE_FEEDERS or the user cache

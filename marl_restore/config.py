@@ -187,6 +187,12 @@ class TrackingConfig:
 class ReportConfig:
     feeders: list[str] = MISSING  # MLflow experiments (one per feeder) task=report reads
     dir: Optional[str] = MISSING  # the report folder; None = the Hydra run directory
+    standings: bool = MISSING  # also write standings.md (held-out test-split evaluation runs) into the folder
+    readme: bool = MISSING  # rewrite README.md's standings block (in the current directory) with the same table
+
+    def check(self) -> str | None:
+        if self.readme and not self.standings:
+            return "readme: copies the standings table into README.md; it needs report.standings=true"
 
 
 @dataclass

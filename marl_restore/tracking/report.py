@@ -3,17 +3,20 @@ store into a report folder (``report.dir``, default the Hydra run directory).
 
     python -m marl_restore task=report tracking.uri=sqlite:///$PWD/mlflow.db report.dir=docs/results
 
-The folder holds ``report.md`` (Table I beside the paper's values, the optimum and a greedy baseline
+The folder holds ``report.md`` (Table I beside the paper's values, the optimum and the greedy baseline
 per case, how each experiment trained), ``report.csv`` (every number of it, long format),
 ``training_<feeder>.png`` (cumulative reward per episode over seeds), ``execution_<feeder>.png``
-(restored kW per step) and ``map_<feeder>.png`` (the feeder map of a final state).
+(restored kW per step), ``map_<feeder>.png`` (the feeder map of a final state) and ``standings.md``
+(the held-out test split: :mod:`.standings`).
 
 Runs are grouped by MLflow experiment (feeder), run name (the config's ``experiment_name``) and seed;
 of several FINISHED runs of one seed the latest counts. A RUNNING run is listed apart: still running
 when the process its ``host``/``pid``/``pid_started`` tags name is alive on this host, skipped as
 stale when it is gone (a SIGKILLed run stays RUNNING: MLflow cannot end it), and "elsewhere" when it
-ran on another host, where this process cannot tell. The greedy baseline is computed here, per case
-(the feeder settings of the feeder's runs), and timed on this machine.
+ran on another host, where this process cannot tell. Every figure is read from what runs logged:
+training runs' metrics and results.json, and for the baselines the ``task=evaluate`` runs of the
+case (``scenario=fixed``, the same feeder settings); a figure no run logged is ``missing``. Only the
+map and the post-outage point of the execution plot build the case's grid (from the run's config).
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ import functools
 import hashlib
 import json
 import logging
-import time
 from pathlib import Path
 
 from mlflow.tracking import MlflowClient
@@ -31,6 +33,7 @@ from mlflow.tracking import MlflowClient
 from ..config import RUN_ONLY, Config, matches
 from ..errors import ConfigError
 from . import table
+from .evaluation import EvaluationRecord, same_case, scenario_rows
 from .store import check_store, process_alive, tracking_uri, uri_key
 
 log = logging.getLogger(__name__)
@@ -148,21 +151,20 @@ def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: P
     return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=feeder)), None
 
 
-def greedy_baseline(grid, optimum_weighted: float | None) -> tuple[dict, list[float]]:
-    """The centralized look-ahead greedy, planned and executed with a fresh OpenDSS check per state,
-    timed here; its numbers and the restored kW per step (step 0: post-outage)."""
-    from ..policies import execute_plan, greedy_plan
-
-    start = time.perf_counter()
-    plan = greedy_plan(grid)
-    result = execute_plan(grid, plan["sequence"], decision_seconds=plan["seconds"])
-    seconds = time.perf_counter() - start
-    numbers = {k: result[k] for k in ("restored_weighted", "restored_rated_kw", "restored_kw",
-                                      "restored_pct_of_generation", "steps", "rejected")}
-    numbers["gap"] = 1 - result["restored_weighted"] / optimum_weighted if optimum_weighted else None
-    numbers["seconds"] = seconds
-    post = grid.evaluate(grid.post_outage_state).restored_kw
-    return numbers, [post] + [s["restored_kw"] for s in result["sequence"]]
+def logged_baseline(client: MlflowClient, evaluations: list[EvaluationRecord], run: table.RunRecord, policy: str,
+                    available_kw: float | None, folder: Path) -> dict | None:
+    """The newest ``task=evaluate policy=<policy> scenario=fixed`` run on a training run's case, as it logged
+    it (restored load from its scenarios.csv); None when the store holds none."""
+    matches = [e for e in evaluations if e.feeder == run.feeder and e.policy == policy and e.scenario_kind == "fixed"
+               and same_case(e, run.params)]
+    if not matches:
+        return None
+    evaluation = matches[-1]
+    row = (scenario_rows(client, evaluation.run_id, folder) or [{}])[0]  # scenario=fixed: the one case
+    weighted, rated = (float(row[k]) if row.get(k) else None for k in ("restored_weighted", "restored_rated_kw"))
+    return {"run_id": evaluation.run_id, "restored_weighted": weighted, "restored_rated_kw": rated,
+            "restored_pct_of_generation": 100 * rated / available_kw if rated is not None and available_kw else None,
+            "gap": evaluation.metrics.get("mean_gap"), "seconds": evaluation.metrics.get("solution_seconds_mean")}
 
 
 def case_summary(runs: list[table.RunRecord], results: dict[str, dict | None]) -> dict:
@@ -193,7 +195,7 @@ def curves(client: MlflowClient, runs: list[table.RunRecord]) -> list[list[float
 
 
 def feeder_figures(client, feeder: str, groups: dict[tuple[str, str], list[table.RunRecord]],
-                   results: dict, case: dict, grid, greedy_steps: list[float] | None, out: Path) -> list[Path]:
+                   results: dict, case: dict, grid, out: Path) -> list[Path]:
     """Training curves, execution per step and the map of the masked multi-agent final state."""
     from ..viz.report_figures import execution_plot, training_curves
 
@@ -214,8 +216,6 @@ def feeder_figures(client, feeder: str, groups: dict[tuple[str, str], list[table
             label = f"{'single' if single else 'multi'}-agent, {'with' if masked else 'without'} mask (seed {rep.seed})"
             series[label] = (style, [post] + [s["restored_kw"] for s in res["sequence"]])
             finals.setdefault("map", (rep, res))
-    if greedy_steps:
-        series["greedy (centralized)"] = (len(cells), greedy_steps)
     if series and case.get("available_kw"):
         paths.append(execution_plot(series, case["available_kw"], case.get("optimum_rated_kw"),
                                     out / f"execution_{feeder}.png", f"{feeder}: restored load per step (OpenDSS)",
@@ -270,9 +270,10 @@ GREEDY_TERMS = (
     "enumeration is exhaustive over breaker states; a MILP answer is `optimal` when its bound meets the "
     "OpenDSS-checked answer within 1e-4, `bounded` when the time budget ended first (the answer is feasible, "
     "nothing beats the bound; the gap columns are then against the answer, not a proven optimum). The greedy "
-    "baseline (`marl_restore/policies/greedy.py`, centralized look-ahead) is computed by this report on the "
-    "same case, each state checked in OpenDSS before it is switched to; its time is planning plus the checked "
-    "execution, measured on the machine that wrote the report.\n")
+    "baseline (`marl_restore/policies/greedy.py`, centralized look-ahead, each state checked in OpenDSS before "
+    "it is switched to) is the newest `task=evaluate scenario=fixed policy=greedy` run in the store on the same "
+    "case, as it logged it (its time: the checked execution, `evaluate/solution_seconds_mean`, on the machine "
+    "that ran it); `missing` when there is none.\n")
 
 
 def write_csv(rows: list[dict], path: Path) -> Path:
@@ -285,8 +286,10 @@ def write_csv(rows: list[dict], path: Path) -> Path:
     return path
 
 
-def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, folder: Path, out: Path):
-    """Per feeder with runs: its case (optimum, greedy), figures and notes."""
+def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, evaluations: list[EvaluationRecord],
+                folder: Path, out: Path):
+    """Per feeder with runs: its case (the optimum its runs logged, the logged greedy baseline), figures
+    and notes."""
     cases, figures, notes = {}, [], []
     names = {(f, table.experiment_name(f, m, s)) for f, m, s in table.table1_cells(cfg.report.feeders)}
     for feeder in cfg.report.feeders:
@@ -298,19 +301,14 @@ def build_cases(cfg: Config, client: MlflowClient, groups: dict, results: dict, 
         if not in_table:
             continue
         source = table.representative(in_table)
+        case["greedy"] = logged_baseline(client, evaluations, source, "greedy", case["available_kw"], folder)
+        if case["greedy"] is None:
+            notes.append(f"{feeder}: greedy baseline missing: no FINISHED `task=evaluate feeder={feeder} scenario=fixed "
+                         "policy=greedy` run on this case in the store")
         grid, why = case_grid(cfg, client, source, folder)
-        greedy_steps = None
         if grid is None:
-            notes.append(f"{feeder}: {why}: no greedy baseline, no map")
-        else:
-            case["greedy"], greedy_steps = greedy_baseline(grid, case["optimum_weighted"])
-            if case["status"] is None:  # runs from before results.json carried it: the optimum cache, if it holds it
-                from ..optimum import cached_optimum
-
-                entry = cached_optimum(grid, cfg)
-                if entry is not None and abs(entry["optimum_weighted"] - (case["optimum_weighted"] or 0)) < 1e-6:
-                    case["status"], case["upper_bound_weighted"] = entry.get("status"), entry.get("upper_bound_weighted")
-        figures += feeder_figures(client, feeder, groups, results, case, grid, greedy_steps, out)
+            notes.append(f"{feeder}: {why}: no map")
+        figures += feeder_figures(client, feeder, groups, results, case, grid, out)
     return cases, figures, notes
 
 

@@ -157,7 +157,8 @@ def optimum_label(case: dict) -> str:
 
 
 def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
-    """Per feeder (case): the available generation, the optimum the runs logged, the greedy baseline."""
+    """Per feeder (case): the available generation, the optimum the runs logged, the greedy baseline its
+    evaluation run logged (``missing`` without one)."""
     lines = ["| Feeder | Generation (kW) | Optimum weighted (kW) | Optimum, % of generation | Method, status | "
              "Greedy weighted (kW) | Greedy, % of generation | Greedy gap (%) | Greedy solution time (s) |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -166,9 +167,11 @@ def cases_markdown(cases: dict[str, dict], feeders: list[str]) -> str:
         if c is None:
             lines.append(f"| {feeder} | missing | | | | | | | |")
             continue
-        g = c.get("greedy") or {}
+        g = c.get("greedy")
 
         def num(d, key, digits, scale=1.0):
+            if d is None:
+                return "missing"
             return "n/a" if d.get(key) is None else f"{scale * d[key]:.{digits}f}"
 
         lines.append(f"| {feeder} | {num(c, 'available_kw', 0)} | {num(c, 'optimum_weighted', 1)} | "
@@ -237,6 +240,9 @@ def csv_rows(rows: dict[tuple[str, str], dict], runs: list[RunRecord], cases: di
         for k, v in c.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 add(feeder, "case", "", k, "value", v)
+        if c.get("greedy") is None:
+            add(feeder, "greedy", "", "status", "missing", "")
         for k, v in (c.get("greedy") or {}).items():
-            add(feeder, "greedy", "", k, "value", v)
+            if isinstance(v, (int, float)):
+                add(feeder, "greedy", "", k, "value", v)
     return out

@@ -35,9 +35,14 @@ def sweep(tmp_path_factory):
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = [json.loads(p.read_text()) for p in sorted((tmp / "multirun").glob("*/results.json"))]
     assert sorted((r["experiment"], r["seed"]) for r in runs) == [(e, s) for e in EXPERIMENTS for s in (0, 1)]
+    proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=evaluate", "scenario=fixed", "policy=greedy",
+                           f"tracking.uri={uri}", f"hydra.run.dir={tmp}/greedy"], cwd=tmp, env=env,
+                          capture_output=True, text=True, timeout=300)  # the baseline the report reads
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    greedy = json.loads((tmp / "greedy" / "results.json").read_text())
     out = report_task(compose([f"tracking.uri={uri}", "report.feeders=[ieee13,ieee123]",
                                f"report.dir={tmp}/report"]))
-    return tmp, runs, out
+    return tmp, runs, out, greedy
 
 
 def table_line(md: str, feeder: str, mask: str, agents: str) -> list[str]:
@@ -52,7 +57,7 @@ def mean_sd(values, digits, scale=1.0):
 
 
 def test_table_1_holds_the_runs_numbers_beside_the_paper(sweep):
-    tmp, runs, out = sweep
+    tmp, runs, out, _ = sweep
     md = (tmp / "report" / "report.md").read_text()
     for name, mask in (("ieee13_masked", "with"), ("ieee13_unmasked", "without")):
         mine = [r for r in runs if r["experiment"] == name]
@@ -97,8 +102,8 @@ def test_nc_when_no_seed_converged():
     assert cells[3:5] == ["3 (1)", "2.000 ± 1.000"]
 
 
-def test_the_csv_holds_every_number_and_the_greedy_baseline(sweep):
-    tmp, runs, out = sweep
+def test_the_csv_holds_every_number_and_the_logged_greedy_baseline(sweep):
+    tmp, runs, out, logged = sweep
     rows = list(csv.DictReader((tmp / "report" / "report.csv").open()))
     value = {(r["experiment"], r["seed"], r["quantity"], r["statistic"]): r["value"] for r in rows}
     for run in runs:
@@ -110,16 +115,21 @@ def test_the_csv_holds_every_number_and_the_greedy_baseline(sweep):
     assert value[("ieee13_single_masked", "", "status", "missing")] == ""
     assert not [r for r in rows if r["experiment"] == "ieee13_single_masked" and r["statistic"] in ("value", "mean")]
     assert value[("ieee123_unmasked", "", "restored_pct_of_generation", "paper")] == "NC"
-    greedy = out["cases"]["ieee13"]["greedy"]
-    assert 0 < greedy["restored_weighted"] <= runs[0]["optimum_weighted"] + 1e-6 and greedy["seconds"] > 0
+    greedy = out["cases"]["ieee13"]["greedy"]  # read from the evaluation run, not recomputed
+    (scenario,) = logged["per_scenario"]
+    assert greedy["run_id"] == logged["mlflow_run_id"]
+    assert greedy["restored_weighted"] == pytest.approx(scenario["restored_weighted"], rel=1e-12)
+    assert greedy["gap"] == pytest.approx(logged["mean_gap"], rel=1e-12) and greedy["gap"] == scenario["gap"]
+    assert greedy["seconds"] == pytest.approx(logged["solution_seconds_mean"], rel=1e-12)
+    assert scenario["optimum_weighted"] == pytest.approx(runs[0]["optimum_weighted"])  # the same case
     assert float(value[("greedy", "", "restored_weighted", "value")]) == pytest.approx(greedy["restored_weighted"])
-    assert greedy["gap"] == pytest.approx(1 - greedy["restored_weighted"] / runs[0]["optimum_weighted"])
     md = (tmp / "report" / "report.md").read_text()
     assert f"| ieee13 | 2600 | {runs[0]['optimum_weighted']:.1f} |" in md and f"{100 * greedy['gap']:.2f}" in md
+    assert "ieee13: greedy baseline missing" not in md
 
 
 def test_the_figures_are_real_images(sweep):
-    tmp, _, out = sweep
+    tmp, _, out, _ = sweep
     assert out["figures"] == ["training_ieee13.png", "execution_ieee13.png", "map_ieee13.png"]
     md = (tmp / "report" / "report.md").read_text()
     for name in out["figures"]:
@@ -137,7 +147,7 @@ def test_a_store_without_runs_or_unreachable_is_one_error_line(tmp_path):
                            f"report.dir={tmp_path}/report", f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-2000:]
-    assert proc.stderr.startswith("error: tracking.uri: ") and "holds no FINISHED training run" in proc.stderr
+    assert proc.stderr.startswith("error: tracking.uri: ") and "holds no FINISHED training or evaluation run" in proc.stderr
     assert not (tmp_path / "report").exists()
     with pytest.raises(ConfigError, match="^tracking.uri: no MLflow store at"):  # an absent file is not created
         report_task(compose([f"tracking.uri=sqlite:///{tmp_path}/absent.db", f"report.dir={tmp_path}/r"]))

@@ -50,7 +50,9 @@ def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> 
         if _parent_in_store(tracking_uri(cfg), trained, cfg.tracking.timeout):
             tags["mlflow.parentRunId"] = trained
     recipe = results.get("execution")
-    name = f"evaluate {results['policy_kind']}" + (f" {label(ExecutionConfig(**recipe))}" if recipe else "")
+    if recipe:
+        tags["execution"] = label(ExecutionConfig(**recipe))
+    name = f"evaluate {results['policy_kind']}" + (f" {tags['execution']}" if recipe else "")
     with Tracker(cfg, experiment=feeder, run_name=name, tags=tags, directory=directory,
                  params=evaluation_params(cfg)) as tracker:
         tracker.log({f"evaluate/{k}": results[k] for k in METRICS}, step=0)
@@ -84,9 +86,12 @@ class EvaluationRecord:
         return self.tags.get("policy_kind") == "learned"
 
     @property
-    def identity(self) -> str:
-        """The policy evaluated: a learned one by its training run (however it was named), a baseline by name."""
-        return (self.tags.get("trained_run_id") or self.policy) if self.learned else self.policy
+    def identity(self) -> tuple[str, str]:
+        """The policy evaluated: a learned one by its training run (however it was named) and execution
+        recipe (tag ``execution``), a baseline by name."""
+        if self.learned:
+            return self.tags.get("trained_run_id") or self.policy, self.tags.get("execution", "")
+        return self.policy, ""
 
     @property
     def scenario_kind(self) -> str:

@@ -93,11 +93,13 @@ def test_learned_rows_sit_beside_their_sets_optimum_and_baselines(store):
     client.set_terminated(trained.info.run_id, "FINISHED")
     greedy = client.get_run(results["greedy"]["mlflow_run_id"])
 
-    def evaluation(scenario_seed, gap, policy_kind="learned", policy="runs:/x"):
+    def evaluation(scenario_seed, gap, policy_kind="learned", policy="runs:/x", execution=None):
         params = {**greedy.data.params, "scenarios.seed": str(scenario_seed), "policy": policy}
         tags = {"task": "evaluate", "policy_kind": policy_kind, "split": "test", "status": "complete"}
         if policy_kind == "learned":
             tags["trained_run_id"] = trained.info.run_id
+        if execution:
+            tags["execution"] = execution
         run = client.create_run(experiment, run_name="evaluate", tags=tags)
         for k, v in params.items():
             client.log_param(run.info.run_id, k, v)
@@ -110,18 +112,21 @@ def test_learned_rows_sit_beside_their_sets_optimum_and_baselines(store):
     evaluation(7, 0.2)  # another set: no baseline there
     evaluation(7, 0.1)  # the same policy and set again: the newer counts
     evaluation(0, 0.5, "greedy", "greedy")  # a newer greedy on set 0 replaces the real one
+    evaluation(0, 0.03, execution="turns")  # the same weights in another execution recipe: another row
     out = report_task(compose([f"tracking.uri={uri}", "report.feeders=[ieee13]", f"report.dir={folder}/report"]))
     sets = tables((folder / "report" / "standings.md").read_text())
     same, other = sets["random scenarios, test split, seed 0, 3 scenarios"], sets[
         "random scenarios, test split, seed 7, 3 scenarios"]
-    assert list(same) == ["optimum", "greedy", "greedy_multi", "ieee13_masked (seed 3)"]
-    assert same["ieee13_masked (seed 3)"][1] == "5.00" and same["greedy"][1] == "50.00"
+    assert list(same) == ["optimum", "greedy", "greedy_multi", "learned ieee13_masked seed 3",
+                          "learned ieee13_masked seed 3, execution=turns"]
+    assert same["learned ieee13_masked seed 3, execution=turns"][1] == "3.00"
+    assert same["learned ieee13_masked seed 3"][1] == "5.00" and same["greedy"][1] == "50.00"
     assert same["greedy_multi"][1] == f"{100 * results['greedy_multi']['mean_gap']:.2f}"
-    assert list(other) == ["optimum", "greedy", "greedy_multi", "ieee13_masked (seed 3)"]
-    assert other["greedy"] == ["missing"] * 8 and other["ieee13_masked (seed 3)"][1] == "10.00"
-    assert other["ieee13_masked (seed 3)"][5] == "missing"  # it logged no scenarios.csv
+    assert list(other) == ["optimum", "greedy", "greedy_multi", "learned ieee13_masked seed 3"]
+    assert other["greedy"] == ["missing"] * 8 and other["learned ieee13_masked seed 3"][1] == "10.00"
+    assert other["learned ieee13_masked seed 3"][5] == "missing"  # it logged no scenarios.csv
     assert other["optimum"][5:7] == ["missing", "missing"]  # neither did any run of its set
-    assert [len(s["rows"]) for s in out["standings"]] == [4, 4]
+    assert [len(s["rows"]) for s in out["standings"]] == [5, 4]
     # the Table I run's case: no task=evaluate scenario=fixed run in the store, so its baseline is missing
     assert out["cases"]["ieee13"]["greedy"] is None
     report = (folder / "report" / "report.md").read_text()
@@ -145,8 +150,9 @@ def test_readme_block_is_rewritten_between_its_markers(store, tmp_path, monkeypa
     head, block = text.split(BEGIN + "\n")
     block, tail = block.split(END)
     assert head == "# Title\n\n" and tail == "\n\nAfter.\n" and "old table" not in block
-    lines = block.strip().splitlines()
+    lines = [line for line in block.strip().splitlines() if line.startswith("|")]
     assert lines[0] == "| Feeder | Policy | Mean gap (%) | p95 gap (%) | Refused (%) |"
+    assert "docs/results/standings.md" in block
     r = results["greedy"]
     assert f"| ieee13 | greedy | {100 * r['mean_gap']:.2f} | {100 * r['p95_gap']:.2f} | " \
            f"{100 * r['rejected_share']:.2f} |" in lines

@@ -204,6 +204,18 @@ def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, t
     assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
     assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == str(trained)
     assert {"scenarios.csv", "gap_distribution.png"} <= {f.path for f in client.list_artifacts(run.info.run_id)}
+    from marl_restore.config import ExecutionConfig
+    from marl_restore.policies.recipe import label
+    from marl_restore.tracking.evaluation import evaluation_runs
+    from marl_restore.tracking.standings import standings
+
+    recipe = label(ExecutionConfig(**out["execution"]))
+    assert run.data.tags["execution"] == recipe
+    sets = standings(client, evaluation_runs(client, ["ieee13"]), tmp_path)  # the report's standings
+    (entry,) = [e for e in sets if any(r.get("run_id") == run.info.run_id for r in e["rows"])]
+    seed = client.get_run(training).data.tags["seed"]
+    name = f"learned {client.get_run(training).info.run_name} seed {seed}, execution={recipe}"
+    assert entry["rows"][0]["policy"] == "optimum" and [r["policy"] for r in entry["rows"] if r["learned"]] == [name]
     records, _ = finished_runs(client, ["ieee13"])  # task=report reads training runs only
     assert training in {r.run_id for r in records} and out["mlflow_run_id"] not in {r.run_id for r in records}
 

@@ -204,6 +204,18 @@ def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, t
     assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
     assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == str(trained)
     assert {"scenarios.csv", "gap_distribution.png"} <= {f.path for f in client.list_artifacts(run.info.run_id)}
+    from marl_restore.config import ExecutionConfig
+    from marl_restore.policies.recipe import label
+    from marl_restore.tracking.evaluation import evaluation_runs
+    from marl_restore.tracking.standings import standings
+
+    recipe = label(ExecutionConfig(**out["execution"]))
+    assert run.data.tags["execution"] == recipe
+    sets = standings(client, evaluation_runs(client, ["ieee13"]), tmp_path)  # the report's standings
+    (entry,) = [e for e in sets if any(r.get("run_id") == run.info.run_id for r in e["rows"])]
+    seed = client.get_run(training).data.tags["seed"]
+    name = f"learned {client.get_run(training).info.run_name} seed {seed}, execution={recipe}"
+    assert entry["rows"][0]["policy"] == "optimum" and [r["policy"] for r in entry["rows"] if r["learned"]] == [name]
     records, _ = finished_runs(client, ["ieee13"])  # task=report reads training runs only
     assert training in {r.run_id for r in records} and out["mlflow_run_id"] not in {r.run_id for r in records}
 
@@ -271,8 +283,9 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, 
     assert histories["joint"]["train/return"] == histories["turns"]["train/return"]
     assert histories["joint"]["check/policy_share"] != histories["turns"]["check/policy_share"]
     monkeypatch.chdir(tmp_path)
-    cfg = compose(["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
-                   "scenarios.split=val", "scenarios.count=3"])
+    overrides = ["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
+                 "scenarios.split=val", "scenarios.count=3"]
+    cfg = compose(overrides)
     out = evaluate_task(cfg)
     assert out["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
     grid, draws = RestorationGrid("ieee13"), sampler(cfg, "val", 0)
@@ -282,5 +295,7 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, 
         shares.append(row["restored_weighted"] / grid.total_weighted)
     selected = runs["turns"]["selected_episode"]
     assert sum(shares) / 3 == pytest.approx(histories["turns"]["check/policy_share"][selected], abs=1e-9)
+    one_key = evaluate_task(compose([*overrides, "execution.phase_screen=false"]))  # the run's recipe but one key
+    assert one_key["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": False}
     with pytest.raises(ConfigError, match="execution.fill: greedy_local_priority .* env.observation=local"):
         compose(["+experiment=ieee13_masked", "execution=turns"])

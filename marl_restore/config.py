@@ -45,7 +45,7 @@ class FeedersConfig:
 
 @dataclass
 class EnvConfig:
-    horizon: int = number(ge=1)
+    horizon: int = number(ge=1, le=10_000)  # a bound: an episode's steps are held in memory
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
     opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
@@ -70,11 +70,13 @@ class ScenarioConfig:
     stuck_open: float = number(ge=0, le=1)  # a breaker is out of service
     faulted: float = number(ge=0, le=1)  # the section behind a breaker is damaged
 
+    RANGES = {"der_available": 1.0, "load_scale": 10.0, "priority_weight": 1e6}  # the largest high of each
+
     def check(self) -> str | None:
-        for name in ("der_available", "load_scale", "priority_weight"):
-            low, high = (getattr(self, name) + [None, None])[:2]
-            if len(getattr(self, name)) != 2 or not 0 <= low <= high:
-                return f"{name}: expected [low, high] with 0 <= low <= high, got {getattr(self, name)}"
+        for name, top in self.RANGES.items():
+            pair = getattr(self, name)
+            if len(pair) != 2 or not all(math.isfinite(v) for v in pair) or not 0 <= pair[0] <= pair[1] <= top:
+                return f"{name}: expected [low, high] with 0 <= low <= high <= {top:g}, got {pair}"
         return None
 
 
@@ -83,7 +85,7 @@ class ScenariosConfig:
     """A held-out scenario set (task=evaluate): scenario ``i`` of ``split`` from ``seed``."""
 
     split: str = choice("test", "train", "val")
-    count: int = number(ge=1)
+    count: int = number(ge=1, le=100_000)
     seed: int = number(ge=0)
 
 
@@ -103,7 +105,14 @@ class AgentConfig:
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
     network: str = choice("mlp", "breakers")  # agents/networks.py
 
+    MAX_WIDTH = 16_384  # a hidden layer's units
+    MAX_WEIGHTS = 1 << 26  # units of one hidden layer times the next's (256 MB of float32 weights)
+
     def check(self) -> str | None:
+        if not all(1 <= h <= self.MAX_WIDTH for h in self.hidden):
+            return f"hidden: expected a list of layer sizes from 1 to {self.MAX_WIDTH}, got {self.hidden}"
+        if any(a * b > self.MAX_WEIGHTS for a, b in zip(self.hidden, self.hidden[1:])):
+            return f"hidden: {self.hidden} asks for more than {self.MAX_WEIGHTS} weights between two layers"
         if self.buffer_size < self.batch_size:
             return f"buffer_size: {self.buffer_size} is below batch_size {self.batch_size}"
         if self.batched and self.network != "mlp":

@@ -2,10 +2,11 @@
 
 from .grid.feeders import FeederError
 from .grid.spec import SpecError
+from .safe_load import UnreadableFile
 
 
 class ConfigError(ValueError):
     """A config key has a value the project cannot use."""
 
 
-UserError = (SpecError, FeederError, ConfigError)
+UserError = (SpecError, FeederError, ConfigError, UnreadableFile)

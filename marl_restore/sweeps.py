@@ -20,6 +20,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from .safe_load import UnreadableFile, load_mapping
+
 log = logging.getLogger(__name__)
 
 FAILED = "job_failed.json"
@@ -50,17 +52,24 @@ def _job(folder: Path) -> dict | None:
         return None
     job: dict[str, Any] = {"job": hydra_cfg.job.num, "overrides": overrides, "directory": str(folder)}
     if (folder / FAILED).exists():
-        failure = json.loads((folder / FAILED).read_text())
-        job.update(status=failure["status"], error=failure["error"])
+        failure = _readable(folder / FAILED)
+        job.update(status=failure.get("status", "unknown"), error=failure.get("error"))
     elif (folder / "results.json").exists():
-        results = json.loads((folder / "results.json").read_text())
-        job.update(status=results.get("status", "complete"), results=str(folder / "results.json"))
+        results = _readable(folder / "results.json")
+        job.update(status=results.get("status", "unreadable results.json"), results=str(folder / "results.json"))
     else:
         job["status"] = "unknown (no results.json: the job did not end here)"
-    results = folder / "results.json"
-    if results.exists():
-        job["mlflow_run_id"] = json.loads(results.read_text()).get("mlflow_run_id")
+    if (folder / "results.json").exists():
+        job["mlflow_run_id"] = _readable(folder / "results.json").get("mlflow_run_id")
     return job
+
+
+def _readable(path: Path) -> dict:
+    """A job's JSON file; empty when it is unreadable (the summary says so, the sweep's exit code stands)."""
+    try:
+        return load_mapping(path)
+    except (OSError, UnreadableFile):
+        return {}
 
 
 class SweepSummary(Callback):

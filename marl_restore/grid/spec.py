@@ -10,12 +10,13 @@ Every error is a :class:`SpecError` whose one-line message names the file and th
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-import yaml
+from ..safe_load import UnreadableFile, load_yaml
 
 COUPLING_MODES = ("networked", "isolated")
 RATING_MODES = ("normal", "emergency", "ignore")
@@ -167,14 +168,32 @@ def _keys(where: str, data, allowed: set[str], required: set[str] = frozenset())
     return data
 
 
-def _number(where: str, value, positive: bool = False, nonzero: bool = False) -> float:
+# Upper bounds of a spec's numbers: far above any real feeder, far below where float arithmetic degrades.
+MAX_KW = 1e7  # a DER's or load's kW / kVA (10 GW)
+MAX_WEIGHT = 1e6  # a priority weight
+MAX_VOLTAGE_PU = 2.0  # a voltage band limit
+MAX_DER_TOLERANCE = 0.01  # relative slack on DER capacity (solver noise, not a licence to overload)
+
+
+def _number(where: str, value, positive: bool = False, nonzero: bool = False, high: float = MAX_KW) -> float:
+    """A finite number in [0, high] (``positive``) or (0, high] (``nonzero``); NaN and inf are refused."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise SpecError(f"{where}: must be a finite number, got {value!r}")
     if nonzero and not value > 0:
         raise SpecError(f"{where}: must be > 0, got {value!r}")
-    if positive and value < 0:
+    if positive and not value >= 0:
         raise SpecError(f"{where}: must be >= 0, got {value!r}")
+    if not value <= high:
+        raise SpecError(f"{where}: must be at most {high:g}, got {value!r}")
     return float(value)
+
+
+def _text(where: str, value) -> str:
+    if value is not None and not isinstance(value, str):
+        raise SpecError(f"{where}: expected text, got {type(value).__name__}")
+    return value or ""
 
 
 def _choice(where: str, value, choices) -> str:
@@ -196,13 +215,13 @@ def _load(where: str, data, default_weight: float) -> LoadSpec:
         return LoadSpec(dss_name(where, data), None, default_weight)
     _keys(where, data, {"name", "kw", "weight"}, {"name"})
     kw = None if data.get("kw") is None else _number(f"{where}.kw", data["kw"], nonzero=True)
-    weight = _number(f"{where}.weight", data.get("weight", default_weight), positive=True)
+    weight = _number(f"{where}.weight", data.get("weight", default_weight), positive=True, high=MAX_WEIGHT)
     return LoadSpec(dss_name(f"{where}.name", data["name"]), kw, weight)
 
 
 def _breaker(where: str, data) -> BreakerSpec:
     _keys(where, data, {"name", "loads", "line", "weight"}, {"name"})
-    weight = _number(f"{where}.weight", data.get("weight", 1.0), positive=True)
+    weight = _number(f"{where}.weight", data.get("weight", 1.0), positive=True, high=MAX_WEIGHT)
     loads = data.get("loads") or []
     if not isinstance(loads, list):
         raise SpecError(f"{where}.loads: expected a list")
@@ -239,7 +258,8 @@ def _limits(source: str, data) -> LimitsSpec:
     band = limits_data.get("voltage_pu", [0.95, 1.05])
     if not (isinstance(band, list) and len(band) == 2):
         raise SpecError(f"{source}: limits.voltage_pu: expected [min, max]")
-    vmin, vmax = (_number(f"{source}: limits.voltage_pu", v, positive=True) for v in band)
+    vmin, vmax = (_number(f"{source}: limits.voltage_pu[{i}]", v, positive=True, high=MAX_VOLTAGE_PU)
+                  for i, v in enumerate(band))
     if not vmin < vmax:
         raise SpecError(f"{source}: limits.voltage_pu: min {vmin} must be below max {vmax}")
     return LimitsSpec(
@@ -247,7 +267,8 @@ def _limits(source: str, data) -> LimitsSpec:
         line_rating=_choice(f"{source}: limits.line_rating", limits_data.get("line_rating", "normal"), RATING_MODES),
         transformer_rating=_choice(f"{source}: limits.transformer_rating",
                                    limits_data.get("transformer_rating", "normal"), RATING_MODES),
-        der_tolerance=_number(f"{source}: limits.der_tolerance", limits_data.get("der_tolerance", 1e-5), True),
+        der_tolerance=_number(f"{source}: limits.der_tolerance", limits_data.get("der_tolerance", 1e-5), True,
+                              high=MAX_DER_TOLERANCE),
         der_rating=_choice(f"{source}: limits.der_rating", limits_data.get("der_rating", "per_phase"), DER_RATINGS),
     )
 
@@ -356,7 +377,7 @@ def parse_spec(data, source: str = "spec") -> FeederSpec:
         controls=_controls(source, data.get("controls")),
         bus_coords=bus_coords,
         load_model=_choice(f"{source}: load_model", data.get("load_model", "constant_power"), LOAD_MODELS),
-        description=str(data.get("description") or ""),
+        description=_text(f"{source}: description", data.get("description")),
         source=source,
     )
 
@@ -374,7 +395,9 @@ def load_spec(name_or_path: str | Path) -> FeederSpec:
     if not path.is_file():
         raise SpecError(f"feeder spec not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        data = load_yaml(path)
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnreadableFile as exc:
+        raise SpecError(str(exc)) from None
     return parse_spec(data, source=str(path))

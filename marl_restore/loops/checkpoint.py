@@ -30,11 +30,10 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from omegaconf import OmegaConf
-from omegaconf.errors import OmegaConfBaseException
 
 from ..config import Config, compose, merged
 from ..errors import ConfigError
+from ..safe_load import UnreadableFile, load_mapping
 
 log = logging.getLogger(__name__)
 
@@ -104,11 +103,13 @@ def checkpoints(directory: Path) -> list[Path]:
 
 def _manifest(path: Path) -> dict:
     try:
-        manifest = json.loads((path / "manifest.json").read_text())
+        manifest = load_mapping(path / "manifest.json")
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no manifest.json (a torn write)") from None
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
         raise CheckpointError(f"{path / 'manifest.json'}: unreadable ({type(exc).__name__})") from None
+    except UnreadableFile as exc:
+        raise CheckpointError(str(exc)) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or not isinstance(manifest.get("files"), dict):
         raise CheckpointError(f"{path / 'manifest.json'}: not a checkpoint manifest of format {FORMAT}")
     return manifest
@@ -173,13 +174,18 @@ def load_state(path: Path) -> dict:
 def locate(source: str, uri: str) -> Path:
     """A local folder holding the run's checkpoints: ``source`` itself, or for ``runs:/RUN_ID`` the run's
     ``run_dir`` tag when it is on this machine, else its ``checkpoints`` artifacts downloaded."""
-    if not source.startswith("runs:/"):
+    from ..tracking.runs import reference_id
+
+    ref = reference_id(source, "train.resume")
+    if ref is None:
         return Path(source)
+    if ref[0] != "runs":
+        raise CheckpointError(f"train.resume: a run directory or runs:/RUN_ID, not {source}")
     from mlflow.artifacts import download_artifacts
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
-    run_id = source.removeprefix("runs:/").strip("/").split("/")[0]
+    run_id = ref[1]
     try:
         run = MlflowClient(tracking_uri=uri).get_run(run_id)
     except MlflowException as exc:
@@ -220,8 +226,8 @@ def resume_config(cfg: Config) -> tuple[Config, Path, dict]:
     folder = locate(cfg.train.resume, tracking_uri(cfg))
     path, manifest = find(folder)
     try:
-        saved = OmegaConf.to_container(OmegaConf.load(path / "config.yaml"), resolve=True)
-    except (OSError, OmegaConfBaseException) as exc:
+        saved = load_mapping(path / "config.yaml")
+    except (OSError, UnreadableFile) as exc:
         raise CheckpointError(f"train.resume: {path / 'config.yaml'} is unreadable ({str(exc).splitlines()[0]})") from None
     defaults = dataclasses.asdict(compose())
     ours = _flat(dataclasses.asdict(cfg))

@@ -11,14 +11,16 @@ state: ``feasible``, the named ``violations`` (limit, element / DER / phase, val
 from __future__ import annotations
 
 import logging
-import json
 from pathlib import Path
 
 from ..config import Config
 from ..errors import ConfigError
 from ..grid import RestorationGrid
+from ..safe_load import UnreadableFile, load_json
 
 log = logging.getLogger(__name__)
+
+MAX_PLAN_STATES = 10_000  # each is one fresh power flow; more is a batch job, not a check
 
 
 def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
@@ -27,13 +29,15 @@ def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
         raise ConfigError("plan: give a JSON file of breaker states, e.g. plan=plan.json")
     file = Path(path)
     try:
-        data = json.loads(file.read_text())
+        data = load_json(file)
     except OSError as exc:
         raise ConfigError(f"plan: cannot read {file} ({exc.strerror or exc})") from None
-    except ValueError as exc:
-        raise ConfigError(f"plan: {file} is not valid JSON ({exc})") from None
+    except UnreadableFile as exc:
+        raise ConfigError(f"plan: {exc}") from None
     if not isinstance(data, list) or not data:
         raise ConfigError(f"{file}: expected a non-empty list of breaker states")
+    if len(data) > MAX_PLAN_STATES:
+        raise ConfigError(f"{file}: {len(data)} states; a plan holds at most {MAX_PLAN_STATES} (split it)")
     index = {b: i for i, b in enumerate(breakers)}
     states = []
     for k, entry in enumerate(data):

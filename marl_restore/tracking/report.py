@@ -30,6 +30,7 @@ from mlflow.tracking import MlflowClient
 
 from ..config import Config
 from ..errors import ConfigError
+from ..safe_load import UnreadableFile, load_mapping
 from . import table
 from .store import check_store, process_alive, tracking_uri, uri_key
 
@@ -124,15 +125,14 @@ def run_file(client: MlflowClient, run_id: str, name: str, folder: Path) -> Path
 def run_results(client: MlflowClient, run_id: str, folder: Path) -> dict | None:
     path = run_file(client, run_id, "results.json", folder)
     try:
-        return json.loads(path.read_text()) if path else None
-    except (OSError, ValueError):
+        return load_mapping(path) if path else None
+    except (OSError, UnreadableFile):
         return None
 
 
 def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: Path):
     """(the grid a run trained on: its logged config's feeder section, this machine's feeder files; None
     and why when the run's config is absent or unreadable)."""
-    from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
     from ..config import FeederConfig, merged
@@ -142,9 +142,9 @@ def case_grid(cfg: Config, client: MlflowClient, run: table.RunRecord, folder: P
     if path is None:
         return None, f"run {run.run_id} logged no config.yaml"
     try:  # only its feeder section: keys elsewhere in the schema may have changed since the run
-        logged = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        logged = load_mapping(path)
         feeder = merged(FeederConfig, f"{path}: feeder.", dataclasses.asdict(cfg.feeder), logged["feeder"])
-    except (OSError, KeyError, TypeError, OmegaConfBaseException, ConfigError) as exc:
+    except (OSError, KeyError, TypeError, OmegaConfBaseException, ConfigError, UnreadableFile) as exc:
         return None, f"the config.yaml of run {run.run_id} has no usable feeder section ({exc})"
     return RestorationGrid.from_config(dataclasses.replace(cfg, feeder=feeder)), None
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 import time
 
 from ..config import Config, MILPConfig, merged
@@ -20,6 +21,7 @@ from ..grid import RestorationGrid
 from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, optimum_cache_dir, plain, read_entry,
                     write_entry)
 from .enumerate import enumerate_optimum
+from .evidence import entry_problem
 
 __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
            "optimum_from_config", "optimum_summary", "read_entry", "resolve_method", "solve_optimum",
@@ -88,7 +90,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
     """
     method, opts, key, path = _cache_slot(grid, max_states, method, milp)
-    entry = read_entry(path, key) if use_cache else None
+    entry = believed_entry(grid, read_entry(path, key), path) if use_cache else None
     if entry is not None:
         return {**entry, "cached": True}
     start = time.perf_counter()
@@ -152,7 +154,28 @@ def cached_optimum(grid: RestorationGrid, cfg: Config) -> dict | None:
     """The cached optimum summary for the config's ``optimum`` section, or None (nothing is solved)."""
     opt = cfg.optimum
     _, _, key, path = _cache_slot(grid, opt.max_enumeration_states, opt.method, dataclasses.asdict(opt.milp))
-    return read_entry(path, key)
+    return believed_entry(grid, read_entry(path, key), path)
+
+
+# Summary keys that come from the solver's run (statistics), not from the grid and the answer's state
+SOLVER_KEYS = ("states_checked", "states_feasible", "rounds", "milp_rounds", "milp_cuts", "milp_cuts_consistent",
+               "milp_rows_consistent", "milp_build_seconds", "milp_solve_seconds", "verify_seconds")
+
+
+def believed_entry(grid: RestorationGrid, entry: dict | None, path) -> dict | None:
+    """A cache entry that holds up against one fresh OpenDSS solve of its state (:mod:`.evidence`), its
+    figures re-derived from that solve; None (with one warning) when it does not. Leaves the grid's
+    engine in its active scenario (a fresh solve changes only the breaker state)."""
+    if entry is None:
+        return None
+    problem, result = entry_problem(grid, entry)
+    if problem:
+        print(f"marl_restore: optimum cache entry {path} is not believed ({problem}); solving again", file=sys.stderr)
+        return None
+    found = {"best": result, "method": entry["method"], "status": entry["status"],
+             "upper_bound_weighted": entry["upper_bound_weighted"]}
+    fresh = plain(optimum_summary(grid, found))
+    return {**entry, **{k: v for k, v in fresh.items() if k not in SOLVER_KEYS}}
 
 
 def _recheck(grid: RestorationGrid, summary: dict) -> None:

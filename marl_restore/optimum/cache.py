@@ -7,13 +7,14 @@ import dataclasses
 import hashlib
 import json
 import os
+import secrets
 import sys
-import tempfile
 from importlib.metadata import version
 from pathlib import Path
 
 from ..grid import RestorationGrid
 from ..grid.feeders import default_cache_dir, file_digests, manifest_files
+from ..safe_load import UnreadableFile, load_json
 
 # Part of the cache key. Bump it whenever a change to the engine (grid/), the MILP (optimum/milp/) or
 # the enumeration can change the optimum of a case: older cache entries are then unused.
@@ -54,10 +55,10 @@ def entry_path(grid: RestorationGrid, method: str, key: str) -> Path:
 def read_entry(path: Path, key: str) -> dict | None:
     """The cached summary at ``path``; None when there is none, or it is unreadable or not this key's."""
     try:
-        entry = json.loads(path.read_bytes())
+        entry = load_json(path)
     except FileNotFoundError:
         return None
-    except (OSError, ValueError):  # truncated or garbage (UnicodeDecodeError is a ValueError)
+    except (OSError, UnreadableFile):  # truncated, garbage, too large or too deep
         entry = None
     if isinstance(entry, dict) and entry.get("cache_key") == key and set(ENTRY_KEYS) <= entry.keys():
         return entry
@@ -67,9 +68,11 @@ def read_entry(path: Path, key: str) -> dict | None:
 
 def write_entry(path: Path, summary: dict) -> None:
     """Atomic: a temporary file in the same folder, then os.replace. Parallel writers of one key each
-    replace the whole file, so a reader sees one complete entry (or none)."""
+    replace the whole file, so a reader sees one complete entry (or none). The file's mode follows the
+    user's umask (a shared cache is readable by those it is shared with), unlike mkstemp's 0600."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(plain(summary), f, indent=2)

@@ -37,9 +37,10 @@ from ..optimum.plan import milp_plan
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import LocalBudget, screened
 from ..policies.phase import phase_screened
-from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
+from ..policies.load import load_weights
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
+from ..tracking.runs import fetch_run
 from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
@@ -81,16 +82,16 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     with store_calls(cfg.tracking.timeout):
         if source.startswith(("runs:/", "models:/")):
             check_store(cfg)
-        folder = fetch_run(source, tracking_uri(cfg))
-    trained = run_config(folder)
+        fetched = fetch_run(source, tracking_uri(cfg))
+    trained = fetched.config
     if trained.feeder.spec != cfg.feeder.spec:
         raise ConfigError(f"policy: {source} was trained on {trained.feeder.spec}, not {cfg.feeder.spec}")
     from ..agents import make_agents
 
     env = RestorationEnv(grid, trained.env)
     agents = make_agents(env, trained.agent)
-    load_weights(agents, folder)
-    run_id = source.removeprefix("runs:/").strip("/") if source.startswith("runs:/") else trained_run_id(folder)
+    load_weights(agents, fetched.weights, source)
+    run_id = fetched.run_id
     if cfg.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"fill: {cfg.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")

@@ -73,6 +73,9 @@ scenarios:           # the held-out set task=evaluate runs on (disjoint from tra
   count: 100
   seed: 0
 
+evaluate:
+  resume: null       # a task=evaluate run directory: its rows so far (an interrupted run's) are kept, the rest run
+
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory
   timeout: 5           # seconds a store request may take; a store that does not answer at start-up is an error

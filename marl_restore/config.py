@@ -90,6 +90,11 @@ class ScenariosConfig:
 
 
 @dataclass
+class EvaluateConfig:
+    resume: Optional[str] = MISSING  # task=evaluate: a run directory whose rows (results.json) are kept; the rest are run
+
+
+@dataclass
 class AgentConfig:
     hidden: list[int] = MISSING
     lr: float = number(gt=0)
@@ -225,6 +230,7 @@ class Config:
     env: EnvConfig = MISSING
     scenario: ScenarioConfig = MISSING
     scenarios: ScenariosConfig = MISSING
+    evaluate: EvaluateConfig = MISSING
     agent: AgentConfig = MISSING
     train: TrainConfig = MISSING
     collector: CollectorConfig = MISSING

@@ -19,7 +19,6 @@ to the training run of a learned policy (:mod:`marl_restore.tracking.evaluation`
 from __future__ import annotations
 
 import logging
-import csv
 import dataclasses
 import statistics
 from pathlib import Path
@@ -41,6 +40,7 @@ from ..policies.load import load_weights
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
 from ..tracking.runs import fetch_run
+from .partial import PartialResults, write_csv
 from ..tracking.evaluation import log_evaluation
 
 log = logging.getLogger(__name__)
@@ -119,24 +119,16 @@ def evaluate_task(cfg: Config) -> dict:
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
     # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
     optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
-    rows = []
-    for index in scenario_list(cfg, grid):
-        scenario = Scenario() if index is None else draw_scenario(grid, draws, index)
-        grid.set_scenario(scenario)
-        optimum = optima()
-        grid.set_scenario(scenario)
-        result = run()
-        best, bound = optimum["optimum_weighted"], optimum["upper_bound_weighted"]
-        rows.append({"scenario": scenario.name, "restored_weighted": result["restored_weighted"],
-                     "restored_rated_kw": result["restored_rated_kw"], "optimum_weighted": best,
-                     "optimum_status": optimum.get("status", "optimal"), "upper_bound_weighted": bound,
-                     "gap": 1 - result["restored_weighted"] / best if best else 0.0,
-                     "gap_to_bound": 1 - result["restored_weighted"] / bound if bound else 0.0,
-                     "steps": result["steps"], "violations": result["violations"], "rejected": result["rejected"],
-                     "solution_seconds": result["solution_seconds"], "decision_seconds": result["decision_seconds"],
-                     "optimum_seconds": optimum.get("seconds", 0.0), "optimum_cached": optimum.get("cached", False)})
+    indices, out = scenario_list(cfg, grid), run_dir()
+    partial = PartialResults(cfg, out, len(indices))
+    header = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name}
+    with partial.stop_on_signals():
+        for position, index in enumerate(indices):
+            scenario = Scenario() if index is None else draw_scenario(grid, draws, index)
+            if not partial.done(position, scenario.name):
+                partial.add(scenario_row(grid, scenario, optima, run), header)
+    rows = partial.rows
     grid.set_scenario(Scenario())
-    out = run_dir()
     write_csv(rows, out / "scenarios.csv")
     summary = aggregate(rows)
     gap_figure(rows, name, out / "gap_distribution.png")
@@ -147,9 +139,27 @@ def evaluate_task(cfg: Config) -> dict:
     results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name, "fill": cfg.fill,
                "turns": cfg.turns, "phase_screen": cfg.phase_screen,
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
-               "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "status": "complete"}
+               "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "resume_key": partial.key,
+               "resumed_rows": partial.kept, "status": "complete"}
     results.update(log_evaluation(cfg, results, out, grid.spec.name))
     return results
+
+
+def scenario_row(grid: RestorationGrid, scenario: Scenario, optima: ScenarioOptima, run) -> dict:
+    """One scenario: its optimum (cached or solved), then the policy's restoration, side by side."""
+    grid.set_scenario(scenario)
+    optimum = optima()
+    grid.set_scenario(scenario)
+    result = run()
+    best, bound = optimum["optimum_weighted"], optimum["upper_bound_weighted"]
+    return {"scenario": scenario.name, "restored_weighted": result["restored_weighted"],
+            "restored_rated_kw": result["restored_rated_kw"], "optimum_weighted": best,
+            "optimum_status": optimum.get("status", "optimal"), "upper_bound_weighted": bound,
+            "gap": 1 - result["restored_weighted"] / best if best else 0.0,
+            "gap_to_bound": 1 - result["restored_weighted"] / bound if bound else 0.0,
+            "steps": result["steps"], "violations": result["violations"], "rejected": result["rejected"],
+            "solution_seconds": result["solution_seconds"], "decision_seconds": result["decision_seconds"],
+            "optimum_seconds": optimum.get("seconds", 0.0), "optimum_cached": optimum.get("cached", False)}
 
 
 def aggregate(rows: list[dict]) -> dict:
@@ -163,15 +173,6 @@ def aggregate(rows: list[dict]) -> dict:
             "solution_seconds_mean": statistics.mean(r["solution_seconds"] for r in rows),
             "decision_seconds_mean": statistics.mean(r["decision_seconds"] for r in rows),
             "optimum_seconds_mean": statistics.mean(r["optimum_seconds"] for r in rows)}
-
-
-def write_csv(rows: list[dict], path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    return path
 
 
 def gap_figure(rows: list[dict], name: str, path: Path) -> Path:

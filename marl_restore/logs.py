@@ -31,6 +31,7 @@ def adopt_torchrl() -> None:
 
 
 def quiet_mlflow() -> None:
-    """No "Creating initial MLflow database tables" notes on a fresh sqlite store."""
-    for name in ("mlflow.store.db.utils", "alembic"):
-        logging.getLogger(name).setLevel(logging.WARNING)
+    """No "Creating initial MLflow database tables" notes on a fresh sqlite store, and none of the
+    tracebacks MLflow logs for a database error it then raises (the tracker reports it in one line)."""
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)

@@ -27,6 +27,7 @@ import os
 import socket
 import sqlite3
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -41,7 +42,8 @@ log = logging.getLogger(__name__)
 quiet_mlflow()
 
 MAX_BATCH = 1000  # MLflow's limit of metrics per log_batch call
-UNUSED_IN_TRAINING = ("plan", "policy", "fill", "turns", "phase_screen", "scenarios", "report", "benchmark", "map")  # other tasks' keys
+UNUSED_IN_TRAINING = ("plan", "policy", "fill", "turns", "phase_screen", "scenarios", "evaluate", "report", "benchmark",
+                      "map")  # other tasks' keys
 # The logged model: not named like a run artifact folder (MLflow lists a run's "policy/" with a model "policy")
 MODEL_NAME, MODEL_TYPE = "dqn_policy", "marl_restore.dqn_policy"
 
@@ -192,6 +194,9 @@ def check_store(cfg: Config) -> None:
                           f"waited at most {timeout:g} s)") from None
 
 
+_PENDING, _SETTLED = object(), object()  # a delivery's outcome before it ends, and once the loop has counted it
+
+
 @dataclasses.dataclass
 class Cursor:
     """How much of a run's log one store holds."""
@@ -224,6 +229,8 @@ class Tracker:
         self.model: list[tuple[Path, str | None]] = []
         self.status: str | None = None
         self.failures, self.retry_at, self.fallback = 0, 0.0, None
+        self._worker: threading.Thread | None = None
+        self._outcome, self._outcome_counted = _SETTLED, False
         self.resumed = False
         if resume is not None:
             self.tags["resumed_from_episode"] = str(resume["episode"])
@@ -303,10 +310,10 @@ class Tracker:
 
     def _deliver(self, client: MlflowClient, experiment_id: str, run_id: str, cursor: Cursor) -> None:
         """Whatever ``cursor`` says the store lacks; raises on the first failure, the cursor kept."""
-        tags = [RunTag(k, v) for k, v in self.tags.items() if k not in cursor.tags]
+        tags = [RunTag(k, v) for k, v in dict(self.tags).items() if k not in cursor.tags]
         if tags:
             client.log_batch(run_id, tags=tags)
-            cursor.tags |= {t.key for t in tags}
+            cursor.tags |= {t.key for t in tags if self.tags.get(t.key) == t.value}  # not one set again meanwhile
         while cursor.metrics < len(self.metrics):
             batch = self.metrics[cursor.metrics:cursor.metrics + MAX_BATCH]
             client.log_batch(run_id, metrics=batch)
@@ -331,23 +338,55 @@ class Tracker:
             cursor.ended = True
 
     def flush(self, force: bool = False) -> bool:
-        """Send what the store lacks (unless backing off after a failure); True when it holds everything."""
+        """Send what the store lacks (unless backing off after a failure); True when it holds everything.
+        The delivery runs in a worker thread the loop waits on for at most ``tracking.timeout`` s; while a
+        delivery still hangs on the store (a locked sqlite file waits ~20 s per call) no other starts, so a
+        stalled store costs the loop that wait once per retry window."""
+        if self._worker is not None:
+            if self._worker.is_alive():
+                return False
+            self._settle()
         if not force and time.monotonic() < self.retry_at:
             return False
+        self._outcome = _PENDING
+        self._worker = threading.Thread(target=self._deliver_now, name="mlflow-delivery", daemon=True)
+        self._worker.start()
+        self._worker.join(self.timeout)
+        if self._worker.is_alive():
+            self._failed(TimeoutError(f"no answer within tracking.timeout={self.timeout:g} s"))
+            self._outcome_counted = True
+            return False
+        return self._settle()
+
+    def _deliver_now(self) -> None:
         try:
             with store_calls(self.timeout):
                 self._deliver(self.client, self.experiment_id, self.run_id, self.cursor)
-        except Exception as exc:
-            self.failures += 1
-            self.retry_at = time.monotonic() + min(2.0 ** (self.failures - 1), self.retry_seconds)
-            if self.failures == 1:
-                log.warning("tracking: the MLflow store %s failed (%s); training goes on, %d metric values "
-                            "buffered, retrying", self.uri, reason(exc), len(self.metrics) - self.cursor.metrics)
+            self._outcome = None
+        except Exception as exc:  # the worker's failure, settled by the loop's thread
+            self._outcome = exc
+
+    def _settle(self) -> bool:
+        """The finished delivery's outcome, counted once; True when it delivered everything."""
+        outcome, counted = self._outcome, self._outcome_counted
+        self._outcome, self._outcome_counted = _SETTLED, False
+        if outcome is _SETTLED or outcome is _PENDING:
+            return False
+        if outcome is not None:
+            if not counted:
+                self._failed(outcome)
             return False
         if self.failures:
             log.info("tracking: the MLflow store %s answers again; everything buffered is delivered", self.uri)
             self.failures = 0
         return True
+
+    def _failed(self, exc: BaseException) -> None:
+        self.failures += 1
+        self.retry_at = time.monotonic() + min(2.0 ** (self.failures - 1), self.retry_seconds)
+        if self.failures == 1:
+            log.warning("tracking: the MLflow store %s failed (%s); training goes on, %d metric values "
+                        "buffered, retrying", self.uri, reason(exc), len(self.metrics) - self.cursor.metrics)
 
     def end(self, status: str, wait: float | None = None) -> None:
         """The run's status, after everything else; a store that keeps failing for ``wait`` seconds
@@ -359,7 +398,7 @@ class Tracker:
                 if time.monotonic() >= deadline:
                     self.fallback = self._write_fallback()
                     return
-                time.sleep(max(0.0, min(self.retry_at, deadline) - time.monotonic()))
+                time.sleep(max(0.05, min(self.retry_at, deadline) - time.monotonic()))
         except KeyboardInterrupt:  # a second stop request: no more waiting
             self.fallback = self._write_fallback()
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -15,7 +17,7 @@ HYDRA_FLAGS = ("-m", "--multirun", "--help", "-h", "--hydra-help", "--cfg", "-c"
                "-sc", "--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--version", "--resolve")
 
 
-def fail(exc: BaseException) -> None:
+def fail(exc: BaseException | str) -> None:
     print(f"error: {exc}", file=sys.stderr)
     sys.exit(2)
 
@@ -37,6 +39,18 @@ def _hydra_main(cfg: DictConfig) -> float | None:
         return None
 
 
+def check_run_dir(args: list[str]) -> None:
+    """The run directory (``hydra.run.dir``, else ``outputs/`` in the working directory) can be written,
+    or one line before Hydra, which would fail with a traceback."""
+    given = [a.split("=", 1)[1] for a in args if a.startswith("hydra.run.dir=")]
+    target = Path(given[-1] if given else "outputs").absolute()
+    existing = next(p for p in (target, *target.parents) if p.exists())
+    if not existing.is_dir():
+        fail(f"hydra.run.dir: cannot write {target} ({existing} is not a folder)")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        fail(f"hydra.run.dir: cannot write {target} ({existing} is read-only)")
+
+
 def main() -> None:
     args = sys.argv[1:]
     if not any(a in HYDRA_FLAGS or a.split("=")[0] in HYDRA_FLAGS for a in args):
@@ -46,6 +60,7 @@ def main() -> None:
             compose(args)
         except UserError as exc:
             fail(exc)
+        check_run_dir(args)
     _hydra_main()
     from .sweeps import failure_line
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 
+from .errors import output_error
+
 
 def run_dir() -> Path:
     try:
@@ -27,9 +29,14 @@ def _clean(value):
 
 
 def write_results(results: dict, directory: Path | None = None) -> Path:
+    """Atomic; a disk that is full or read-only is an OutputError naming the file, no ``.tmp`` left."""
     path = (directory or run_dir()) / "results.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_clean(results), indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(_clean(results), indent=2, sort_keys=False) + "\n")
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise output_error(exc, path) from None
     return path

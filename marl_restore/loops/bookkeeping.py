@@ -23,6 +23,7 @@ from ..config import Config
 from ..optimum import feeder_file_digests
 from ..grid.scenario import Scenario, draw_scenario
 from ..viz.figures import sequence_csv, sequence_plot, training_curve
+from ..errors import OutputError
 from ..results import write_results
 from ..policies import GreedyLocal, LearnedPolicy, execute
 from ..policies.budget import screened
@@ -309,9 +310,13 @@ class RunBook:
             self.results["checkpoint"] = str(self.last_checkpoint)
             log.info("checkpoint of episode %d: %s (continue with train.resume=%s)", self.checkpoint_episode,
                      self.last_checkpoint, self.out)
-        write_results(self.results, self.out)
-        tracker.set_tags({"status": self.results["status"]} | (
+        tracker.set_tags({"status": self.results["status"]} | (  # first: the store agrees even when the disk is full
             {"checkpoint_episode": self.checkpoint_episode} if self.last_checkpoint is not None else {}))
+        try:
+            write_results(self.results, self.out)
+        except OutputError as problem:
+            log.error("%s", problem)
+            return
         tracker.artifact(self.out / "results.json")
         if self.cfg.tracking.log_checkpoints and self.last_checkpoint is not None:
             tracker.artifact(self.out / "checkpoints", "checkpoints")

@@ -21,6 +21,7 @@ command-line key that decides the run and differs from it is refused.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
@@ -32,7 +33,7 @@ from pathlib import Path
 
 
 from ..config import Config, compose, merged
-from ..errors import ConfigError
+from ..errors import ConfigError, output_error
 from ..safe_load import UnreadableFile, load_mapping
 
 log = logging.getLogger(__name__)
@@ -77,17 +78,25 @@ def write(directory: Path, episode: int, state: dict, config_yaml: str, meta: di
     if final.is_dir() and _problem(final) is None:  # already written for this episode (the run's end after a periodic one)
         return final
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=directory))
-    torch.save(state, tmp / "state.pt")
-    (tmp / "config.yaml").write_text(config_yaml)
-    files = {name: _sha256(tmp / name) for name in ("state.pt", "config.yaml")}
-    (tmp / "manifest.json").write_text(json.dumps({"format": FORMAT, "episode": episode, **meta, "files": files},
-                                                  indent=1))
-    for name in (*files, "manifest.json"):
-        _fsync(tmp / name)
-    if final.exists():  # a torn or corrupt earlier write of this episode
-        shutil.rmtree(final)
-    os.rename(tmp, final)
-    _fsync(directory)
+    try:
+        torch.save(state, tmp / "state.pt")
+        (tmp / "config.yaml").write_text(config_yaml)
+        files = {name: _sha256(tmp / name) for name in ("state.pt", "config.yaml")}
+        (tmp / "manifest.json").write_text(json.dumps({"format": FORMAT, "episode": episode, **meta, "files": files},
+                                                      indent=1))
+        for name in (*files, "manifest.json"):
+            _fsync(tmp / name)
+        if final.exists():  # a torn or corrupt earlier write of this episode
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync(directory)
+    except BaseException as exc:  # disk full, a stop signal: no torn folder left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise output_error(exc, final) from None
+        if isinstance(exc, RuntimeError) and "inline_container" in str(exc):  # torch.save's failed write
+            raise output_error(OSError(errno.ENOSPC, "the checkpoint could not be written: disk full?"), final) from None
+        raise
     for old in [p for p in checkpoints(directory) if p != final][KEEP - 1:]:
         shutil.rmtree(old, ignore_errors=True)
     for torn in directory.glob(".tmp-*"):

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import importlib
 import logging
+import sys
 
 from omegaconf import DictConfig
 
 from ..config import typed
-from ..errors import ConfigError
+from ..errors import OUTPUT_ERRNOS, ConfigError, output_error
 from ..results import write_results
 
 log = logging.getLogger(__name__)
@@ -29,7 +30,17 @@ def run_task(composed: DictConfig) -> dict:
         from ..tracking import check_store
 
         check_store(cfg)  # before any work, and before torch loads
-    results = getattr(importlib.import_module(f"marl_restore.tasks.{cfg.task}"), TASKS[cfg.task])(cfg)
+    from .stop import Stopped
+
+    try:
+        results = getattr(importlib.import_module(f"marl_restore.tasks.{cfg.task}"), TASKS[cfg.task])(cfg)
+    except Stopped as stop:
+        print(f"{cfg.task}: stopped by {stop.name}{'; ' + stop.note if stop.note else ''}", file=sys.stderr, flush=True)
+        sys.exit(128 + stop.signum)
+    except OSError as exc:  # a full or read-only disk under the run directory: the user's, one line
+        if exc.errno not in OUTPUT_ERRNOS:
+            raise
+        raise output_error(exc) from None
     path = write_results(results)
     log.info(f"results: {path}")
     return results

@@ -1,6 +1,6 @@
 """task=evaluate's rows as they come: after every scenario, ``scenarios.csv`` and ``results.json``
 (``"status": "incomplete"``) hold the rows so far. SIGTERM or SIGINT ends the run with those rows and
-one line saying so (exit 128 + the signal); ``evaluate.resume=RUN_DIR`` (the same run directory
+one line saying so (:mod:`.stop`: exit 128 + the signal); ``evaluate.resume=RUN_DIR`` (the same run directory
 included) keeps them and evaluates the rest, for the same final results as an uninterrupted run."""
 
 from __future__ import annotations
@@ -10,21 +10,13 @@ import csv
 import dataclasses
 import os
 import signal
-import sys
 from pathlib import Path
 
 from ..config import Config
 from ..errors import ConfigError
 from ..results import write_results
 from ..safe_load import UnreadableFile, load_mapping
-
-
-class Stopped(BaseException):
-    """A stop signal during an evaluation (not an Exception: nothing on the way may swallow it)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
+from .stop import SIGNALS, Stopped
 
 
 def resume_key(cfg: Config) -> dict:
@@ -97,16 +89,15 @@ class PartialResults:
             raise Stopped(signum)
 
         try:
-            previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+            previous = {sig: signal.signal(sig, handler) for sig in SIGNALS}
         except ValueError:  # not the main thread: no signals to catch
             previous = {}
         try:
             yield
         except Stopped as stop:
-            print(f"evaluate: stopped by {stop} after {len(self.rows)} of {self.total} scenarios; their rows are in "
-                  f"{self.out / 'results.json'} (status incomplete) and scenarios.csv; evaluate.resume={self.out} "
-                  f"continues", file=sys.stderr, flush=True)
-            sys.exit(128 + stop.signum)
+            stop.note = (f"{len(self.rows)} of {self.total} scenarios done, their rows in {self.out / 'results.json'} "
+                         f"(status incomplete) and scenarios.csv; evaluate.resume={self.out} continues")
+            raise
         finally:
             for sig, old in previous.items():
                 signal.signal(sig, old)

@@ -9,7 +9,6 @@ OpenDSS checks, results.json and MLflow artifacts (the bookkeeping: :mod:`marl_r
 from __future__ import annotations
 
 import logging
-import signal
 
 import torch
 
@@ -23,30 +22,9 @@ from ..loops.learner import episodes_of, learn_from, make_learner, seed_everythi
 from ..optimum import optimum_from_config
 from ..results import run_dir
 from ..tracking import Tracker
+from .stop import Stopped, StopRequest
 
 log = logging.getLogger(__name__)
-
-
-class StopRequest:
-    """Ctrl-C, or SIGTERM from SLURM / docker stop: finish the episode, then end marked
-    interrupted with the checkpoints kept. A second signal stops at once."""
-
-    def __init__(self):
-        self.requested = False
-        try:
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, self._handler)
-        except ValueError:  # not the main thread
-            pass
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt(f"signal {signum}")
-        self.requested = True
-
-    def check(self) -> None:
-        if self.requested:
-            raise KeyboardInterrupt("SIGTERM")
 
 
 def resumed(cfg: Config):
@@ -115,6 +93,10 @@ def train_task(cfg: Config) -> dict:
             results = book.finish()
         except BaseException as exc:
             book.fail(exc, tracker)
+            if isinstance(exc, Stopped):
+                exc.note = f"run {cfg.experiment_name} interrupted at episode {episode}" + (
+                    f"; checkpoint of episode {book.checkpoint_episode} kept (train.resume={book.out} continues)"
+                    if book.last_checkpoint is not None else "")
             raise
         book.save(tracker)
     if tracker.fallback:

@@ -13,6 +13,7 @@ import pytest
 from marl_restore.config import compose
 from marl_restore.errors import ConfigError
 from marl_restore.tasks.evaluate import evaluate_task
+from marl_restore.tasks.stop import Stopped
 
 TIMING = {"solution_seconds", "decision_seconds", "optimum_seconds", "optimum_cached"}
 COUNT = 4
@@ -46,7 +47,7 @@ def stop_after(results, rows: int, sig=signal.SIGTERM):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
-def test_a_stopped_evaluation_keeps_its_rows_and_resumes_to_the_same_results(tmp_path, monkeypatch, capsys, sig):
+def test_a_stopped_evaluation_keeps_its_rows_and_resumes_to_the_same_results(tmp_path, monkeypatch, sig):
     monkeypatch.setenv("MARL_RESTORE_CACHE", str(tmp_path / "cache"))
     (tmp_path / "whole").mkdir()
     monkeypatch.chdir(tmp_path / "whole")
@@ -55,14 +56,13 @@ def test_a_stopped_evaluation_keeps_its_rows_and_resumes_to_the_same_results(tmp
     stopped.mkdir()
     monkeypatch.chdir(stopped)
     stop_after(stopped / "results.json", 2, sig)
-    with pytest.raises(SystemExit) as info:
+    with pytest.raises(Stopped) as info:
         evaluate_task(compose(overrides(tmp_path)))
-    assert info.value.code == 128 + sig
-    err = capsys.readouterr().err
+    assert info.value.signum == sig
     partial = json.loads((stopped / "results.json").read_text())
     done = partial["scenarios_done"]
     assert partial["status"] == "incomplete" and 2 <= done < COUNT and len(partial["per_scenario"]) == done
-    assert f"evaluate: stopped by {signal.Signals(sig).name} after {done} of {COUNT} scenarios" in err
+    assert info.value.note.startswith(f"{done} of {COUNT} scenarios done") and f"evaluate.resume={stopped}" in info.value.note
     assert len((stopped / "scenarios.csv").read_text().splitlines()) == done + 1
     assert not list(stopped.glob("*.tmp")) and signal.getsignal(sig) is not None
     assert same_rows(partial["per_scenario"], whole["per_scenario"][:done])

@@ -22,8 +22,9 @@ from .stop import SIGNALS, Stopped
 def resume_key(cfg: Config) -> dict:
     """What decides an evaluation's rows: a resumed run must match it in every key."""
     return {"feeder": cfg.feeder.spec, "coupling": cfg.feeder.coupling, "der_rating": cfg.feeder.der_rating,
-            "weights": cfg.feeder.weights, "policy": cfg.policy, "fill": cfg.fill, "turns": cfg.turns,
-            "phase_screen": cfg.phase_screen, "scenario": dataclasses.asdict(cfg.scenario),
+            "weights": cfg.feeder.weights, "policy": cfg.policy,
+            "execution": None if cfg.execution is None else dataclasses.asdict(cfg.execution),
+            "scenario": dataclasses.asdict(cfg.scenario),
             "split": cfg.scenarios.split, "seed": cfg.scenarios.seed}
 
 

@@ -100,7 +100,11 @@ def train_task(cfg: Config) -> dict:
                     f"; checkpoint of episode {book.checkpoint_episode} kept (train.resume={book.out} continues)"
                     if book.last_checkpoint is not None else "")
             raise
-        book.save(tracker)
+        try:
+            book.save(tracker)
+        except BaseException as exc:  # a full disk at the end: the status tag says failed, as MLflow does
+            book.fail(exc, tracker)
+            raise
     if tracker.fallback:
         results["tracking_fallback"] = tracker.fallback
     log.info(book.summary())

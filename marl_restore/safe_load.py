@@ -60,7 +60,8 @@ def parse_yaml(text: str, source: str):
     except UnreadableFile as exc:
         raise UnreadableFile(f"{source}: {exc}") from None
     except yaml.YAMLError as exc:
-        raise UnreadableFile(f"{source}: not valid YAML ({' '.join(str(exc).split())})") from None
+        detail = " ".join(str(exc).replace('in "<unicode string>", ', "").split())
+        raise UnreadableFile(f"{source}: not valid YAML ({detail})") from None
     except (RecursionError, MemoryError):
         raise UnreadableFile(f"{source}: nested too deeply or too large to read") from None
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Optional, TypeVar
@@ -263,6 +264,23 @@ class Config:
             return "agent.network: breakers reads the local observation, which needs env.observation=local"
         if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):
             return f"collector: worker collectors ship MLP weights only, not agent.network={self.agent.network}"
+        for key, value in (("policy", self.policy), ("train.resume", self.train.resume)):
+            problem = reference_problem(value or "")
+            if problem:
+                return f"{key}: {problem}"
+
+
+# MLflow references a user may give (policy=, train.resume=): an id, no path parts (runs:/ID/../.. reaches any folder)
+REFERENCES = {"runs:/": (re.compile(r"[0-9a-f]{32}"), "RUN_ID: 32 hex digits"),
+              "models:/": (re.compile(r"m-[0-9a-f]{32}"), "MODEL_ID: m-<32 hex>")}
+
+
+def reference_problem(source: str) -> str | None:
+    """Why ``source`` is not a valid ``runs:/ID`` or ``models:/ID`` reference; None when it is, or is none."""
+    for prefix, (pattern, what) in REFERENCES.items():
+        if source.startswith(prefix) and not pattern.fullmatch(source.removeprefix(prefix).removesuffix("/")):
+            return f"'{source}' is not {prefix}{what}, nothing after it"
+    return None
 
 
 # where things are and how a run is shown or resumed, not what it computes (a resumed run may change them)

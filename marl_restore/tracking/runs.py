@@ -10,16 +10,14 @@ folder that is removed before :func:`fetch_run` returns, the config parsed and t
 from __future__ import annotations
 
 import dataclasses
-import re
 import tempfile
 from pathlib import Path
 
-from ..config import Config, compose, merged
+from ..config import REFERENCES, Config, compose, merged, reference_problem
 from ..errors import ConfigError
 from ..safe_load import UnreadableFile, load_mapping
 
-RUN_ID = re.compile(r"[0-9a-f]{32}")  # MLflow's run ids: uuid4 hex
-MODEL_ID = re.compile(r"m-[0-9a-f]{32}")  # MLflow 3's logged model ids
+RUN_ID = REFERENCES["runs:/"][0]  # MLflow's run ids: uuid4 hex
 MAX_WEIGHT_FILE = 1 << 30  # bytes of one agent's weights (agent.hidden bounds a real one far below)
 
 
@@ -34,13 +32,12 @@ class TrainedRun:
 def reference_id(source: str, key: str = "policy") -> tuple[str, str] | None:
     """(``runs`` or ``models``, the id) of an MLflow reference, None for a folder; a ConfigError naming
     ``key`` when the id is not one (path parts, other characters)."""
-    for scheme, pattern, what in (("runs", RUN_ID, "RUN_ID: 32 hex digits"), ("models", MODEL_ID, "MODEL_ID: m-<32 hex>")):
-        prefix = f"{scheme}:/"
+    problem = reference_problem(source)
+    if problem:
+        raise ConfigError(f"{key}: {problem}")
+    for prefix in REFERENCES:
         if source.startswith(prefix):
-            ident = source.removeprefix(prefix).removesuffix("/")
-            if not pattern.fullmatch(ident):
-                raise ConfigError(f"{key}: '{source}' is not {prefix}{what}, nothing after it")
-            return scheme, ident
+            return prefix.removesuffix(":/"), source.removeprefix(prefix).removesuffix("/")
     return None
 
 

@@ -59,3 +59,10 @@ def test_a_downloaded_run_is_read_and_its_temporary_folder_removed(tmp_path, mon
     with pytest.raises(ConfigError, match="cannot read"):
         fetch_run(f"runs:/{RUN}", uri)  # no such run: an error, and still nothing left behind
     assert not list((tmp_path / "tmp").iterdir())
+
+
+def test_a_bad_reference_is_refused_when_the_config_composes_before_any_work():
+    with pytest.raises(ConfigError, match=r"^policy: 'runs:/.*/\.\./x' is not runs:/RUN_ID"):
+        compose(["task=evaluate", f"policy=runs:/{RUN}/../x"])
+    with pytest.raises(ConfigError, match=r"^train.resume: 'runs:/\.\./x' is not"):
+        compose(["train.resume=runs:/../x"])

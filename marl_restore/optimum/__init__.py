@@ -21,7 +21,7 @@ from ..grid import RestorationGrid
 from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, optimum_cache_dir, plain, read_entry,
                     write_entry)
 from .enumerate import enumerate_optimum
-from .evidence import entry_problem
+from .evidence import agrees, entry_problem
 
 __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
            "optimum_from_config", "optimum_summary", "read_entry", "resolve_method", "solve_optimum",
@@ -163,9 +163,9 @@ SOLVER_KEYS = ("states_checked", "states_feasible", "rounds", "milp_rounds", "mi
 
 
 def believed_entry(grid: RestorationGrid, entry: dict | None, path) -> dict | None:
-    """A cache entry that holds up against one fresh OpenDSS solve of its state (:mod:`.evidence`), its
-    figures re-derived from that solve; None (with one warning) when it does not. Leaves the grid's
-    engine in its active scenario (a fresh solve changes only the breaker state)."""
+    """A cache entry that holds up against one fresh OpenDSS solve of its state (:mod:`.evidence`), every
+    figure it shows agreeing with those re-derived from that solve; None (with one warning) when it does
+    not. Leaves the grid's engine in its active scenario (a fresh solve changes only the breaker state)."""
     if entry is None:
         return None
     problem, result = entry_problem(grid, entry)
@@ -175,7 +175,12 @@ def believed_entry(grid: RestorationGrid, entry: dict | None, path) -> dict | No
     found = {"best": result, "method": entry["method"], "status": entry["status"],
              "upper_bound_weighted": entry["upper_bound_weighted"]}
     fresh = plain(optimum_summary(grid, found))
-    return {**entry, **{k: v for k, v in fresh.items() if k not in SOLVER_KEYS}}
+    differs = next((k for k, v in fresh.items() if k not in SOLVER_KEYS and not agrees(entry.get(k), v)), None)
+    if differs:
+        print(f"marl_restore: optimum cache entry {path} is not believed ({differs} {entry.get(differs)!r} disagrees "
+              f"with its state's {fresh[differs]!r}); solving again", file=sys.stderr)
+        return None
+    return entry  # as written: the same figures, to the bit, as the solve that wrote it
 
 
 def _recheck(grid: RestorationGrid, summary: dict) -> None:

@@ -2,7 +2,8 @@
 Before an entry is used its fields are type-checked, its status fields checked against each other, and
 its state solved fresh in OpenDSS (one power flow): the state must be feasible and worth the weighted
 value the entry claims (an ``infeasible`` entry: its post-outage state must really fail). An entry that
-disagrees is refused, naming why. What is displayed comes from that fresh solve, not from the file."""
+disagrees is refused, naming why, as is one whose shown figures (closed breakers, kW, share of generation)
+disagree with those the fresh solve gives."""
 
 from __future__ import annotations
 
@@ -18,6 +19,22 @@ TOLERANCE = 1e-6  # relative: the weighted value is a sum of rated kW x weight, 
 
 def _close(a: float, b: float) -> bool:
     return abs(a - b) <= TOLERANCE * max(1.0, abs(a), abs(b))
+
+
+def agrees(written, fresh) -> bool:
+    """A figure of the entry against the fresh solve's: numbers within :data:`TOLERANCE` (an incremental
+    and a fresh solve differ in the last digits), lists and mappings item by item, the rest equal."""
+    if isinstance(fresh, bool) or fresh is None or isinstance(fresh, str):
+        return written == fresh
+    if isinstance(fresh, (int, float)):
+        return isinstance(written, (int, float)) and not isinstance(written, bool) and math.isfinite(written) \
+            and _close(written, fresh)
+    if isinstance(fresh, list):
+        return isinstance(written, list) and len(written) == len(fresh) and all(map(agrees, written, fresh))
+    if isinstance(fresh, dict):
+        return isinstance(written, dict) and written.keys() == fresh.keys() and \
+            all(agrees(written[k], v) for k, v in fresh.items())
+    return written == fresh
 
 
 def entry_problem(grid: RestorationGrid, entry: dict) -> tuple[str | None, GridResult | None]:

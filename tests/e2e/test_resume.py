@@ -158,8 +158,10 @@ def test_a_resume_with_another_config_or_without_checkpoints_is_one_line(stopped
     assert cfg.train.resume == str(path) and path.name == "episode_0000007"
     with pytest.raises(ConfigError, match=r"train.resume: no checkpoint in "):
         ckpt.resume_config(compose([f"train.resume={tmp_path}"]))
-    with pytest.raises(ConfigError, match=r"train.resume: no run 'nope'"):
-        ckpt.resume_config(compose(["train.resume=runs:/nope", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]))
+    with pytest.raises(ConfigError, match=r"train.resume: 'runs:/nope' is not runs:/RUN_ID"):
+        compose(["train.resume=runs:/nope", f"tracking.uri=sqlite:///{tmp}/mlflow.db"])
+    with pytest.raises(ConfigError, match=r"train.resume: no run '0{32}'"):
+        ckpt.resume_config(compose([f"train.resume=runs:/{'0' * 32}", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]))
 
 
 def wait_for_episode(tmp_path: Path, proc, episode: int) -> str:

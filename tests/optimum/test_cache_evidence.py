@@ -56,16 +56,24 @@ def test_a_poisoned_entry_is_discarded_with_one_warning_and_solved_again(cache, 
     assert solve_optimum(grid)["cached"]  # the rewritten entry is believed
 
 
-def test_display_fields_come_from_the_fresh_solve_not_the_file(cache, grid):
+@pytest.mark.parametrize("field, value", [("restored_weighted", 99999.0), ("closed_breakers", ["everything"]),
+                                          ("optimum_pct_of_generation", 100.0), ("optimum_kw", 1.0),
+                                          ("der_kw", {"pv1": 0.0})])
+def test_a_shown_figure_that_disagrees_with_the_state_is_not_believed(cache, grid, field, value, capsys):
     truth = solve_optimum(grid)
     (path,) = cache.glob("*.json")
-    poison(path, restored_weighted=99999.0, closed_breakers=["everything"], optimum_pct_of_generation=100.0,
-           optimum_kw=1.0)
+    poison(path, **{field: value})
+    capsys.readouterr()
     again = solve_optimum(grid)
-    assert again["cached"]
-    for key in ("restored_weighted", "closed_breakers", "optimum_pct_of_generation"):
-        assert again[key] == pytest.approx(truth[key])
-    assert again["optimum_kw"] == pytest.approx(truth["optimum_kw"], rel=1e-6)
+    assert not again["cached"] and again[field] == truth[field]
+    assert capsys.readouterr().err.count(f"not believed ({field} ") == 1
+    assert solve_optimum(grid)["cached"]  # the rewritten entry is believed
+
+
+def test_a_believed_entry_is_returned_to_the_bit(cache, grid):
+    truth = solve_optimum(grid)
+    again = solve_optimum(grid)
+    assert again["cached"] and {**again, "cached": False} == truth
 
 
 @pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])

@@ -26,7 +26,7 @@ def wait_for(path_glob, proc, timeout=900):
 def test_sigint_to_training_says_sigint_and_exits_130_interrupted(tmp_path, marl_cli):
     proc = marl_cli(tmp_path, *SHORT, "train.episodes=400", "train.checkpoint_every=1", background=True)
     run = tmp_path / "run"
-    wait_for(lambda: list((run / "checkpoints").glob("ckpt-*")) if (run / "checkpoints").is_dir() else [], proc)
+    wait_for(lambda: list((run / "checkpoints").glob("episode_*")) if (run / "checkpoints").is_dir() else [], proc)
     proc.send_signal(signal.SIGINT)
     start = time.perf_counter()
     out, err = proc.communicate(timeout=120)

@@ -45,7 +45,7 @@ def test_sigint_to_training_says_sigint_and_exits_130_interrupted(tmp_path, marl
 
 @pytest.mark.slow
 def test_sigterm_to_evaluate_keeps_the_rows_and_says_so(tmp_path, marl_cli):
-    proc = marl_cli(tmp_path, "scenario=random", "policy=greedy", "scenarios.count=100", background=True)
+    proc = marl_cli(tmp_path, "scenario=random", "policy=greedy", "scenarios.count=5000", background=True)
     results = tmp_path / "run" / "results.json"
     wait_for(lambda: results.exists() and json.loads(results.read_text())["scenarios_done"] >= 2, proc)
     proc.send_signal(signal.SIGTERM)
@@ -53,4 +53,4 @@ def test_sigterm_to_evaluate_keeps_the_rows_and_says_so(tmp_path, marl_cli):
     assert proc.returncode == 143 and "Traceback" not in err, err[-3000:]
     saved = json.loads(results.read_text())
     (line,) = [x for x in err.splitlines() if x.startswith("evaluate: stopped by SIGTERM")]
-    assert f"{saved['scenarios_done']} of 100 scenarios done" in line and saved["status"] == "incomplete"
+    assert f"{saved['scenarios_done']} of 5000 scenarios done" in line and saved["status"] == "incomplete"

@@ -45,7 +45,8 @@ def test_sigint_to_training_says_sigint_and_exits_130_interrupted(tmp_path, marl
 
 @pytest.mark.slow
 def test_sigterm_to_evaluate_keeps_the_rows_and_says_so(tmp_path, marl_cli):
-    proc = marl_cli(tmp_path, "scenario=random", "policy=greedy", "scenarios.count=5000", background=True)
+    proc = marl_cli(tmp_path, "task=evaluate", "scenario=random", "policy=greedy", "scenarios.count=5000",
+                    background=True)
     results = tmp_path / "run" / "results.json"
     wait_for(lambda: results.exists() and json.loads(results.read_text())["scenarios_done"] >= 2, proc)
     proc.send_signal(signal.SIGTERM)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Optional, TypeVar
@@ -45,7 +46,7 @@ class FeedersConfig:
 
 @dataclass
 class EnvConfig:
-    horizon: int = number(ge=1)
+    horizon: int = number(ge=1, le=10_000)  # a bound: an episode's steps are held in memory
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
     opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
@@ -67,11 +68,13 @@ class ScenarioConfig:
     stuck_open: float = number(ge=0, le=1)  # a breaker is out of service
     faulted: float = number(ge=0, le=1)  # the section behind a breaker is damaged
 
+    RANGES = {"der_available": 1.0, "load_scale": 10.0, "priority_weight": 1e6}  # the largest high of each
+
     def check(self) -> str | None:
-        for name in ("der_available", "load_scale", "priority_weight"):
-            low, high = (getattr(self, name) + [None, None])[:2]
-            if len(getattr(self, name)) != 2 or not 0 <= low <= high:
-                return f"{name}: expected [low, high] with 0 <= low <= high, got {getattr(self, name)}"
+        for name, top in self.RANGES.items():
+            pair = getattr(self, name)
+            if len(pair) != 2 or not all(math.isfinite(v) for v in pair) or not 0 <= pair[0] <= pair[1] <= top:
+                return f"{name}: expected [low, high] with 0 <= low <= high <= {top:g}, got {pair}"
         return None
 
 
@@ -94,8 +97,13 @@ class ScenariosConfig:
     """A held-out scenario set (task=evaluate): scenario ``i`` of ``split`` from ``seed``."""
 
     split: str = choice("test", "train", "val")
-    count: int = number(ge=1)
+    count: int = number(ge=1, le=100_000)
     seed: int = number(ge=0)
+
+
+@dataclass
+class EvaluateConfig:
+    resume: Optional[str] = MISSING  # task=evaluate: a run directory whose rows (results.json) are kept; the rest are run
 
 
 @dataclass
@@ -114,7 +122,14 @@ class AgentConfig:
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
     network: str = choice("mlp", "breakers")  # agents/networks.py
 
+    MAX_WIDTH = 16_384  # a hidden layer's units
+    MAX_WEIGHTS = 1 << 26  # units of one hidden layer times the next's (256 MB of float32 weights)
+
     def check(self) -> str | None:
+        if not all(1 <= h <= self.MAX_WIDTH for h in self.hidden):
+            return f"hidden: expected a list of layer sizes from 1 to {self.MAX_WIDTH}, got {self.hidden}"
+        if any(a * b > self.MAX_WEIGHTS for a, b in zip(self.hidden, self.hidden[1:])):
+            return f"hidden: {self.hidden} asks for more than {self.MAX_WEIGHTS} weights between two layers"
         if self.buffer_size < self.batch_size:
             return f"buffer_size: {self.buffer_size} is below batch_size {self.batch_size}"
         if self.batched and self.network != "mlp":
@@ -238,6 +253,7 @@ class Config:
     env: EnvConfig = section("train", "evaluate", "benchmark")
     scenario: ScenarioConfig = section("train", "evaluate", "benchmark")
     scenarios: ScenariosConfig = section("evaluate")
+    evaluate: EvaluateConfig = section("evaluate")
     agent: AgentConfig = section("train", "benchmark")
     train: TrainConfig = section("train", "benchmark")
     collector: CollectorConfig = section("train", "benchmark")
@@ -259,6 +275,23 @@ class Config:
             return "agent.network: breakers reads the local observation, which needs env.observation=local"
         if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):
             return f"collector: worker collectors ship MLP weights only, not agent.network={self.agent.network}"
+        for key, value in (("policy", self.policy), ("train.resume", self.train.resume)):
+            problem = reference_problem(value or "")
+            if problem:
+                return f"{key}: {problem}"
+
+
+# MLflow references a user may give (policy=, train.resume=): an id, no path parts (runs:/ID/../.. reaches any folder)
+REFERENCES = {"runs:/": (re.compile(r"[0-9a-f]{32}"), "RUN_ID: 32 hex digits"),
+              "models:/": (re.compile(r"m-[0-9a-f]{32}"), "MODEL_ID: m-<32 hex>")}
+
+
+def reference_problem(source: str) -> str | None:
+    """Why ``source`` is not a valid ``runs:/ID`` or ``models:/ID`` reference; None when it is, or is none."""
+    for prefix, (pattern, what) in REFERENCES.items():
+        if source.startswith(prefix) and not pattern.fullmatch(source.removeprefix(prefix).removesuffix("/")):
+            return f"'{source}' is not {prefix}{what}, nothing after it"
+    return None
 
 
 # where things are and how a run is shown or resumed, not what it computes (a resumed run may change them)

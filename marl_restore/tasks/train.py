@@ -9,7 +9,6 @@ OpenDSS checks, results.json and MLflow artifacts (the bookkeeping: :mod:`marl_r
 from __future__ import annotations
 
 import logging
-import signal
 
 import torch
 
@@ -24,30 +23,9 @@ from ..optimum import optimum_from_config
 from ..policies.recipe import resolved
 from ..results import run_dir
 from ..tracking import Tracker
+from .stop import Stopped, StopRequest
 
 log = logging.getLogger(__name__)
-
-
-class StopRequest:
-    """Ctrl-C, or SIGTERM from SLURM / docker stop: finish the episode, then end marked
-    interrupted with the checkpoints kept. A second signal stops at once."""
-
-    def __init__(self):
-        self.requested = False
-        try:
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, self._handler)
-        except ValueError:  # not the main thread
-            pass
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt(f"signal {signum}")
-        self.requested = True
-
-    def check(self) -> None:
-        if self.requested:
-            raise KeyboardInterrupt("SIGTERM")
 
 
 def resumed(cfg: Config):
@@ -123,8 +101,16 @@ def train_task(cfg: Config) -> dict:
             results = book.finish()
         except BaseException as exc:
             book.fail(exc, tracker)
+            if isinstance(exc, Stopped):
+                exc.note = f"run {cfg.experiment_name} interrupted at episode {episode}" + (
+                    f"; checkpoint of episode {book.checkpoint_episode} kept (train.resume={book.out} continues)"
+                    if book.last_checkpoint is not None else "")
             raise
-        book.save(tracker)
+        try:
+            book.save(tracker)
+        except BaseException as exc:  # a full disk at the end: the status tag says failed, as MLflow does
+            book.fail(exc, tracker)
+            raise
     if tracker.fallback:
         results["tracking_fallback"] = tracker.fallback
     log.info(book.summary())

@@ -12,7 +12,7 @@ defaults:
   - collector: local # local: in-process (workers=1) or worker processes | ray: TorchRL's Ray collector
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
-task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
+task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders | ui_links
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, greedy, greedy_multi, greedy_local, greedy_local_clock, greedy_island_clock or milp
@@ -99,6 +99,9 @@ optimum:
 
 map:
   state: optimum     # task=feeder_map highlights: optimum (the optimum task's answer) | post_outage | none (layout only)
+
+ui:
+  url: http://127.0.0.1:5000   # task=ui_links: the MLflow UI's address its links start with (make ui: UI_PORT)
 
 hydra:
   job:

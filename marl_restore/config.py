@@ -202,6 +202,11 @@ class MapConfig:
 
 
 @dataclass
+class UIConfig:
+    url: str = MISSING  # task=ui_links: the MLflow UI's address its links start with
+
+
+@dataclass
 class Config:
     task: str = MISSING
     seed: int = number(ge=0)
@@ -224,6 +229,7 @@ class Config:
     report: ReportConfig = MISSING
     benchmark: BenchmarkConfig = MISSING
     map: MapConfig = MISSING
+    ui: UIConfig = MISSING
 
     def check(self) -> str | None:
         if self.train.check_execution != "joint" and self.env.observation != "local":

@@ -165,11 +165,22 @@ def aggregate(rows: list[dict]) -> dict:
 
 
 def write_csv(rows: list[dict], path: Path) -> Path:
+    """One line per scenario: its name, the gap to its optimum in percent and the optimum's status first,
+    then the rest; gaps to 0.01 %, other numbers to 0.001."""
+    renamed = {"gap": "gap_pct", "optimum_status": "status", "gap_to_bound": "gap_to_bound_pct"}
+    first = ("scenario", "gap", "optimum_status", "gap_to_bound")
+
+    def line(row: dict) -> dict:
+        ordered = {k: row[k] for k in first} | {k: v for k, v in row.items() if k not in first}
+        return {renamed.get(k, k): round(100 * v, 2) if k in renamed and k != "optimum_status" else
+                round(v, 3) if isinstance(v, float) else v for k, v in ordered.items()}
+
+    lines = [line(r) for r in rows]
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=list(lines[0]))
         writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows(lines)
     return path
 
 

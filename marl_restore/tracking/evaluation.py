@@ -1,10 +1,16 @@
 """task=evaluate in MLflow: one run per evaluation, in the feeder's experiment beside the training runs.
 
-The run holds the aggregates of results.json as metrics (step 0), the evaluation's own settings as
-params (policy, fill, turns, the scenario distribution, split, count and seed, the optimum's options),
-and ``scenarios.csv`` and ``gap_distribution.png`` as artifacts. A learned policy's
-run is linked to its training run: tag ``trained_run_id`` always, and MLflow's parent link
-(``mlflow.parentRunId``: the UI nests it under the training run) when this store holds that run.
+The run is named by the policy and its execution recipe (:mod:`.naming`: ``ieee123_scenarios s0 ·
+turns``, tag ``policy_label``, param ``policy`` as ``runs:/ID`` or the baseline's name) and spans the
+job (start and end times). It holds the aggregates of results.json as metrics (step 0), the headline
+ones also in percent and rounded (``mean_gap_pct``, ``p95_gap_pct``, ``rejected_pct``), the
+evaluation's own settings as params (fill, turns, the scenario distribution, split, count and seed,
+the optimum's options), the scenario set as a dataset input (name ``<feeder>-<split>-s<seed>-n<count>``,
+digest of the set: the runs table's Dataset column), and ``scenarios.csv`` and
+``gap_distribution.png`` as artifacts. A learned policy's run is linked to its training run: tag
+``trained_run_id`` always, and MLflow's parent link (``mlflow.parentRunId``: the UI nests it under the
+training run) when this store holds that run; its percent metrics are also the training run's logged
+model's (the model's page lists them, with the dataset) and the model is the run's input.
 ``task=report`` leaves these runs out (tag ``task=evaluate``). Store failures are the training
 tracker's: retried, then a local fallback store in the run directory.
 """
@@ -12,49 +18,92 @@ tracker's: retried, then a local fallback store in the run directory.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from pathlib import Path
 
 from ..config import Config
+from .naming import PolicyIdentity, policy_identity
 from .store import Tracker, flat_params, store_calls, tracking_uri
 
 METRICS = ("mean_gap", "median_gap", "p95_gap", "worst_gap", "within_1pct", "violations", "rejected",
            "rejected_share", "solution_seconds_mean", "decision_seconds_mean", "optimum_seconds_mean", "scenarios")
-EVALUATION_KEYS = ("policy", "fill", "turns", "phase_screen", "feeder", "scenario", "scenarios", "optimum", "seed")
+PERCENT = {"mean_gap_pct": "mean_gap", "p95_gap_pct": "p95_gap", "rejected_pct": "rejected_share"}  # as the README reads
+EVALUATION_KEYS = ("policy", "fill", "turns", "phase_screen", "execution", "feeder", "scenario", "scenarios", "optimum",
+                   "seed")
+DATASET_CONTEXT = "evaluation"
 
 
-def evaluation_params(cfg: Config) -> dict[str, str]:
-    """The config keys an evaluation depends on, flattened."""
-    return flat_params({k: v for k, v in dataclasses.asdict(cfg).items() if k in EVALUATION_KEYS})
+def evaluation_params(cfg: Config, policy: str | None = None) -> dict[str, str]:
+    """The config keys an evaluation depends on, flattened; ``policy`` as given (a reference, not a path)."""
+    data = {k: v for k, v in dataclasses.asdict(cfg).items() if k in EVALUATION_KEYS}
+    return flat_params(data | ({"policy": policy} if policy is not None else {}))
 
 
-def _parent_in_store(uri: str, run_id: str, timeout: float) -> bool:
-    from mlflow.exceptions import MlflowException
+def percent(results: dict) -> dict[str, float]:
+    """The headline aggregates in percent, to 0.01 %."""
+    return {key: round(100 * float(results[share]), 2) for key, share in PERCENT.items()}
+
+
+def scenario_set(cfg: Config, results: dict, feeder: str):
+    """The scenarios the evaluation ran on, as an MLflow dataset input: named by feeder, split, seed and
+    count (``fixed``: the spec's one case), its digest over the feeder, the scenario distribution, the
+    split, the seed and the scenario names; the rows are each scenario's optimum."""
+    import pandas as pd
+    import mlflow.data
+    from mlflow.data.code_dataset_source import CodeDatasetSource
+    from mlflow.entities import DatasetInput, InputTag
+
+    rows = results["per_scenario"]
+    names = [r["scenario"] for r in rows]
+    kind = cfg.scenario.kind
+    split, seed = results.get("split", cfg.scenarios.split), results.get("seed", cfg.scenarios.seed)
+    name = f"{feeder}-fixed" if kind == "fixed" else f"{feeder}-{split}-s{seed}-n{len(rows)}"
+    spec = {"feeder": feeder, "scenario": dataclasses.asdict(cfg.scenario), "split": split, "seed": seed,
+            "scenarios": names}
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:10]
+    frame = pd.DataFrame({"scenario": names, "optimum_weighted": [r["optimum_weighted"] for r in rows],
+                          "optimum_status": [r["optimum_status"] for r in rows]})
+    source = CodeDatasetSource({"feeder": feeder, "scenario": kind, "split": str(split), "seed": str(seed),
+                                "count": str(len(rows))})
+    dataset = mlflow.data.from_pandas(frame, source=source, name=name, digest=digest)
+    return DatasetInput(dataset._to_mlflow_entity(), tags=[InputTag("mlflow.data.context", DATASET_CONTEXT)])
+
+
+def _identity(cfg: Config, results: dict) -> PolicyIdentity:
     from mlflow.tracking import MlflowClient
 
     try:
-        with store_calls(timeout):
-            return MlflowClient(tracking_uri=uri).get_run(run_id).info.lifecycle_stage == "active"
-    except MlflowException:
-        return False
+        with store_calls(cfg.tracking.timeout):
+            return policy_identity(MlflowClient(tracking_uri=tracking_uri(cfg)), cfg, results)
+    except Exception:  # a store that fails here: the policy named from results.json alone; logging retries
+        name = results["policy_kind"]
+        trained = results.get("trained_run_id")
+        reference = f"runs:/{trained}" if trained else name
+        return PolicyIdentity(reference, name, name, trained)
 
 
 def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> dict:
     """The evaluation run; its id, store and, when the store failed, the fallback."""
-    tags = {"task": "evaluate", "policy_kind": results["policy_kind"], "split": results["split"],
-            "status": results["status"]}
-    trained = results.get("trained_run_id")
+    identity = _identity(cfg, results)
+    tags = {"task": "evaluate", "policy_kind": results["policy_kind"], "policy_label": identity.label,
+            "split": results["split"], "status": results["status"]}
+    trained = identity.trained_run_id
     if trained:
         tags["trained_run_id"] = trained
-        if _parent_in_store(tracking_uri(cfg), trained, cfg.tracking.timeout):
+        if identity.trained_in_store:
             tags["mlflow.parentRunId"] = trained
-    name = f"evaluate {results['policy_kind']}" + (f" fill={cfg.fill}" if cfg.fill != "none" else "") + \
-        (" turns" if cfg.turns else "")
-    with Tracker(cfg, experiment=feeder, run_name=name, tags=tags, directory=directory,
-                 params=evaluation_params(cfg)) as tracker:
+    dataset = scenario_set(cfg, results, feeder)
+    with Tracker(cfg, experiment=feeder, run_name=identity.run_name, tags=tags, directory=directory,
+                 params=evaluation_params(cfg, identity.reference)) as tracker:
+        from mlflow.entities import LoggedModelInput
+
+        tracker.log_inputs([dataset], [LoggedModelInput(identity.model_id)] if identity.model_id else [])
         tracker.log({f"evaluate/{k}": results[k] for k in METRICS}, step=0)
+        tracker.log(percent(results), step=0, model_id=identity.model_id, dataset=dataset)  # the model's page lists them
         for file in ("scenarios.csv", "gap_distribution.png"):
             tracker.artifact(directory / file)
-    out = {"mlflow_run_id": tracker.run_id, "tracking_uri": tracker.uri}
+    out = {"mlflow_run_id": tracker.run_id, "tracking_uri": tracker.uri, "run_name": identity.run_name}
     if tracker.fallback:
         out["tracking_fallback"] = tracker.fallback
     return out

@@ -12,7 +12,8 @@ then everything the run logged goes to a local fallback store, ``<run dir>/fallb
 :attr:`Tracker.fallback` says so.
 
 A run is tagged with its host, pid and the pid's start time, so that a RUNNING run whose process is
-gone (SIGKILL: MLflow cannot end it) can be told from a live one (:func:`process_alive`).
+gone (SIGKILL: MLflow cannot end it) can be told from a live one (:func:`process_alive`). Its MLflow
+start time is the job's (:func:`job_started_ms`), its end time when it ended, whenever the store takes them.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from mlflow.entities import LoggedModelOutput, Metric, Param, RunTag
+from mlflow.entities import DatasetInput, LoggedModelInput, LoggedModelOutput, Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
 from ..config import Config
@@ -79,6 +80,15 @@ def flat_params(data: dict) -> dict[str, str]:
 
     walk("", data)
     return out
+
+
+def job_started_ms(directory: Path | str) -> int:
+    """When the job writing into ``directory`` started, in ms: the time Hydra saved its config there
+    (``.hydra/config.yaml``, written before the task runs), else now (library use)."""
+    try:
+        return int((Path(directory) / ".hydra" / "config.yaml").stat().st_mtime * 1000)
+    except OSError:
+        return int(time.time() * 1000)
 
 
 def _proc_start(pid: int) -> str | None:
@@ -201,6 +211,7 @@ class Cursor:
     artifacts: int = 0
     model_id: str | None = None
     model_done: bool = False
+    inputs_done: bool = False
     ended: bool = False
 
 
@@ -211,10 +222,11 @@ class Tracker:
     :class:`Cursor` of what the store took; a failed delivery is retried later, never raised."""
 
     def __init__(self, cfg: Config, experiment: str, run_name: str, tags: dict[str, str], directory: Path,
-                 resume: dict | None = None, params: dict[str, str] | None = None):
+                 resume: dict | None = None, params: dict[str, str] | None = None, start_ms: int | None = None):
         """``resume``: a checkpoint's manifest; its MLflow run continues (back to RUNNING, tagged
         ``resumed_from_episode``) when this store holds it, else a new run is tagged with it.
-        ``params``: the run's params (default: the training config, :func:`training_params`)."""
+        ``params``: the run's params (default: the training config, :func:`training_params`).
+        ``start_ms``: the run's start time (default: the job's, :func:`job_started_ms`)."""
         self.uri, self.timeout, self.retry_seconds = tracking_uri(cfg), cfg.tracking.timeout, cfg.tracking.retry_seconds
         self.experiment, self.run_name, self.directory = experiment, run_name, Path(directory)
         self.params = [Param(k, v) for k, v in (training_params(cfg) if params is None else params).items()]
@@ -222,7 +234,9 @@ class Tracker:
         self.metrics: list[Metric] = []
         self.artifacts: list[tuple[Path, str | None]] = []
         self.model: list[tuple[Path, str | None]] = []
-        self.status: str | None = None
+        self.inputs: tuple[list[DatasetInput], list[LoggedModelInput]] = ([], [])
+        self.start_ms = job_started_ms(directory) if start_ms is None else int(start_ms)
+        self.status, self.end_ms = None, None
         self.failures, self.retry_at, self.fallback = 0, 0.0, None
         self.resumed = False
         if resume is not None:
@@ -251,7 +265,7 @@ class Tracker:
                 experiment_id = client.create_experiment(self.experiment, artifact_location=artifacts)
             else:
                 experiment_id = exp.experiment_id
-        run_id = client.create_run(experiment_id, run_name=self.run_name, tags=tags).info.run_id
+        run_id = client.create_run(experiment_id, start_time=self.start_ms, run_name=self.run_name, tags=tags).info.run_id
         for i in range(0, len(self.params), 100):
             client.log_batch(run_id, params=self.params[i:i + 100])
         return client, experiment_id, run_id
@@ -281,12 +295,21 @@ class Tracker:
         self.resumed = True
         return client, run.info.experiment_id, parent
 
-    def log(self, metrics: dict[str, float], step: int) -> None:
-        """Buffered: nothing reaches the store until flush()."""
+    def log(self, metrics: dict[str, float], step: int, model_id: str | None = None,
+            dataset: DatasetInput | None = None) -> None:
+        """Buffered: nothing reaches the store until flush(). ``model_id``: the values are also the logged
+        model's metrics (its page lists them), measured on ``dataset`` when given."""
         now = int(time.time() * 1000)
+        on = {"dataset_name": dataset.dataset.name, "dataset_digest": dataset.dataset.digest} if dataset else {}
         for key, value in metrics.items():
             if value is not None and math.isfinite(float(value)):
-                self.metrics.append(Metric(key, float(value), now, int(step)))
+                self.metrics.append(Metric(key, float(value), now, int(step), model_id=model_id,
+                                           **(on if model_id else {})))
+
+    def log_inputs(self, datasets: list[DatasetInput], models: list[LoggedModelInput] = ()) -> None:
+        """The run's inputs: the data sets it was measured on (the runs table's Dataset column), the logged
+        models it used."""
+        self.inputs = (list(datasets), list(models))
 
     def set_tags(self, tags: dict[str, str]) -> None:
         self.tags.update({k: str(v) for k, v in tags.items()})
@@ -301,14 +324,21 @@ class Tracker:
         """An MLflow logged model (the run's Models column) holding ``files`` (path, folder inside the model)."""
         self.model = files
 
-    def _deliver(self, client: MlflowClient, experiment_id: str, run_id: str, cursor: Cursor) -> None:
-        """Whatever ``cursor`` says the store lacks; raises on the first failure, the cursor kept."""
+    def _deliver(self, client: MlflowClient, experiment_id: str, run_id: str, cursor: Cursor,
+                 own_models: bool = True) -> None:
+        """Whatever ``cursor`` says the store lacks; raises on the first failure, the cursor kept.
+        ``own_models=False`` (another store): no links to logged models of this one."""
         tags = [RunTag(k, v) for k, v in self.tags.items() if k not in cursor.tags]
         if tags:
             client.log_batch(run_id, tags=tags)
             cursor.tags |= {t.key for t in tags}
-        while cursor.metrics < len(self.metrics):
-            batch = self.metrics[cursor.metrics:cursor.metrics + MAX_BATCH]
+        datasets, models = self.inputs
+        if (datasets or models) and not cursor.inputs_done:
+            client.log_inputs(run_id, datasets=datasets, models=models if own_models else None)
+            cursor.inputs_done = True
+        metrics = self.metrics if own_models else [Metric(m.key, m.value, m.timestamp, m.step) for m in self.metrics]
+        while cursor.metrics < len(metrics):
+            batch = metrics[cursor.metrics:cursor.metrics + MAX_BATCH]
             client.log_batch(run_id, metrics=batch)
             cursor.metrics += len(batch)
         while cursor.artifacts < len(self.artifacts):
@@ -327,7 +357,7 @@ class Tracker:
             client.log_outputs(run_id, [LoggedModelOutput(cursor.model_id, step)])
             cursor.model_done = True
         if self.status is not None and not cursor.ended:
-            client.set_terminated(run_id, status=self.status)
+            client.set_terminated(run_id, status=self.status, end_time=self.end_ms)
             cursor.ended = True
 
     def flush(self, force: bool = False) -> bool:
@@ -352,7 +382,7 @@ class Tracker:
     def end(self, status: str, wait: float | None = None) -> None:
         """The run's status, after everything else; a store that keeps failing for ``wait`` seconds
         (default ``retry_seconds``) leaves the whole run in the local fallback store."""
-        self.status = status
+        self.status, self.end_ms = status, int(time.time() * 1000)
         deadline = time.monotonic() + (self.retry_seconds if wait is None else wait)
         try:
             while not self.flush(force=True):
@@ -369,7 +399,7 @@ class Tracker:
         tags = {**self.tags, "fallback_of": f"{self.uri} run {self.run_id}"}
         try:
             client, experiment_id, run_id = self._create_run(uri, tags)
-            self._deliver(client, experiment_id, run_id, Cursor(tags=set(tags)))
+            self._deliver(client, experiment_id, run_id, Cursor(tags=set(tags)), own_models=False)
         except Exception as exc:
             log.error("tracking: the MLflow store %s failed and so did the local fallback store %s (%s); the run's "
                       "files stay in %s", self.uri, uri, reason(exc), self.directory)

@@ -28,9 +28,10 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m "slow or not slow" $(ARGS)
 
-ui: $(STAMP)
-	@echo "MLflow UI: open http://127.0.0.1:$(UI_PORT) ; pick an experiment (a feeder, e.g. ieee13), then the"
-	@echo "'Model training' view: MLflow 3 opens experiments in its GenAI view, where training runs are not listed."
+ui: $(STAMP)   # the links to open first (task=ui_links: training runs, the gaps view, compare pages), then the UI
+	-@$(PY) -m marl_restore task=ui_links tracking.uri=sqlite:///$(CURDIR)/mlflow.db ui.url=http://127.0.0.1:$(UI_PORT) \
+		hydra.run.dir=$(CURDIR)/outputs/ui_links
+	@echo "MLflow UI: http://127.0.0.1:$(UI_PORT) (MLflow 3 opens experiments in its GenAI view: use the links above)"
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --port $(UI_PORT)
 
 benchmark: $(STAMP)   # e.g. make benchmark ARGS='+experiment=ieee8500_masked'

@@ -46,7 +46,7 @@ def recipe_words(recipe: dict) -> list[str]:
     """``turns``, ``fill`` / ``fill budget`` / ``fill priority``, ``phase screen``: what is not the default."""
     words = ["turns"] if recipe["turns"] else []
     if recipe["fill"] not in (None, "none"):
-        words.append(" ".join(["fill", *recipe["fill"].removeprefix("greedy_local").split("_")]).strip())
+        words.append(" ".join(["fill", *filter(None, recipe["fill"].removeprefix("greedy_local").split("_"))]))
     return words + (["phase screen"] if recipe["phase_screen"] else [])
 
 

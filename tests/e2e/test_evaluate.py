@@ -207,7 +207,12 @@ def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, t
     assert run.data.tags["task"] == "evaluate" and run.data.tags["trained_run_id"] == training
     assert run.data.tags["mlflow.parentRunId"] == training  # the UI nests it under the training run
     assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
-    assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == str(trained)
+    assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == f"runs:/{training}"
+    assert run.info.run_name == "ieee13_scenarios s0" and 0 < run.info.end_time - run.info.start_time < 600_000
+    started = int((trained / ".hydra" / "config.yaml").stat().st_mtime * 1000)  # the training job's start, set-up included
+    assert client.get_run(training).info.start_time == started
+    model = client.get_run(training).outputs.model_outputs[0].model_id  # the model's page lists the evaluation
+    assert {m.key for m in client.get_logged_model(model).metrics if m.run_id == run.info.run_id} >= {"mean_gap_pct"}
     assert {"scenarios.csv", "gap_distribution.png"} <= {f.path for f in client.list_artifacts(run.info.run_id)}
     records, _ = finished_runs(client, ["ieee13"])  # task=report reads training runs only
     assert training in {r.run_id for r in records} and out["mlflow_run_id"] not in {r.run_id for r in records}

@@ -6,12 +6,7 @@ Screenshots go to the test's tmp_path (``MARL_RESTORE_UI_SHOTS``: that folder in
 
 import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -20,7 +15,6 @@ CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (apt-get install chromium "
                                       "chromium-driver)")]
-STARTUP_SECONDS = 180
 
 
 @pytest.fixture(scope="module")
@@ -50,33 +44,15 @@ def store(tmp_path_factory, marl_cli):
 
 @pytest.fixture(scope="module")
 def server(store):
-    folder, uri, _ = store
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    log = open(folder / "server.log", "a")
-    proc = subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
-                             "--workers", "1", "--backend-store-uri", uri], stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, cwd=folder)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + STARTUP_SECONDS
-    while True:
-        assert proc.poll() is None, (folder / "server.log").read_text()[-3000:]
-        try:
-            with urllib.request.urlopen(f"{url}/health", timeout=5) as reply:
-                if reply.status == 200:
-                    break
-        except OSError:
-            pass
-        assert time.monotonic() < deadline, "mlflow server did not answer /health in time"
-        time.sleep(0.5)
-    yield url
-    os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    """`mlflow server` over the store (test_mlflow_server's, whose backend is <folder>/server.db)."""
+    from test_mlflow_server import Server
+
+    folder = store[0]
+    (folder / "server.db").symlink_to(folder / "mlflow.db")
+    server = Server(folder)
+    server.start()
+    yield server.url
+    server.stop()
 
 
 @pytest.fixture(scope="module")

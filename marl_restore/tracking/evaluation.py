@@ -22,6 +22,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from mlflow.entities import LoggedModelInput
+
 from ..config import Config
 from .naming import PolicyIdentity, policy_identity
 from .store import Tracker, flat_params, store_calls, tracking_uri
@@ -96,8 +98,6 @@ def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> 
     dataset = scenario_set(cfg, results, feeder)
     with Tracker(cfg, experiment=feeder, run_name=identity.run_name, tags=tags, directory=directory,
                  params=evaluation_params(cfg, identity.reference)) as tracker:
-        from mlflow.entities import LoggedModelInput
-
         tracker.log_inputs([dataset], [LoggedModelInput(identity.model_id)] if identity.model_id else [])
         tracker.log({f"evaluate/{k}": results[k] for k in METRICS}, step=0)
         tracker.log(percent(results), step=0, model_id=identity.model_id, dataset=dataset)  # the model's page lists them

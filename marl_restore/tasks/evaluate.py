@@ -167,12 +167,12 @@ def aggregate(rows: list[dict]) -> dict:
 def write_csv(rows: list[dict], path: Path) -> Path:
     """One line per scenario: its name, the gap to its optimum in percent and the optimum's status first,
     then the rest; gaps to 0.01 %, other numbers to 0.001."""
-    renamed = {"gap": "gap_pct", "optimum_status": "status", "gap_to_bound": "gap_to_bound_pct"}
+    renamed = {"gap": "gap_pct", "gap_to_bound": "gap_to_bound_pct"}
     first = ("scenario", "gap", "optimum_status", "gap_to_bound")
 
     def line(row: dict) -> dict:
         ordered = {k: row[k] for k in first} | {k: v for k, v in row.items() if k not in first}
-        return {renamed.get(k, k): round(100 * v, 2) if k in renamed and k != "optimum_status" else
+        return {renamed.get(k, k): round(100 * v, 2) if k in renamed else
                 round(v, 3) if isinstance(v, float) else v for k, v in ordered.items()}
 
     lines = [line(r) for r in rows]

@@ -34,11 +34,11 @@ class PolicyIdentity:
 
 
 def execution_recipe(cfg: Config, results: dict) -> dict:
-    """turns, fill and phase_screen as the evaluation used them: results.json's, else the config's
-    ``execution`` group, else its top-level keys."""
-    group = getattr(cfg, "execution", None)
+    """turns, fill and phase_screen as the evaluation used them: results.json's (its ``execution`` recipe,
+    else its top-level keys), else the config's ``execution`` group, else its top-level keys."""
+    group, recorded = getattr(cfg, "execution", None), {**results, **(results.get("execution") or {})}
     defaults = {"turns": False, "fill": "none", "phase_screen": False}
-    return {key: results[key] if key in results else getattr(group, key, getattr(cfg, key, defaults[key]))
+    return {key: recorded[key] if recorded.get(key) is not None else getattr(group, key, getattr(cfg, key, defaults[key]))
             for key in RECIPE_KEYS}
 
 

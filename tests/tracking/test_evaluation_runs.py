@@ -103,9 +103,9 @@ def test_an_evaluation_run_spans_its_job(store, tmp_path):
 
 def test_scenarios_csv_leads_with_scenario_gap_in_percent_and_status(store):
     rows = list(csv.DictReader((store["folder"] / "scenarios.csv").open()))
-    assert list(rows[0])[:3] == ["scenario", "gap_pct", "status"] and len(rows) == 2
+    assert list(rows[0])[:3] == ["scenario", "gap_pct", "optimum_status"] and len(rows) == 2
     for row, result in zip(rows, store["greedy"]["per_scenario"]):
-        assert row["scenario"] == result["scenario"] and row["status"] == result["optimum_status"]
+        assert row["scenario"] == result["scenario"] and row["optimum_status"] == result["optimum_status"]
         assert float(row["gap_pct"]) == round(100 * result["gap"], 2)
         assert row["restored_weighted"] == str(round(result["restored_weighted"], 3))
 

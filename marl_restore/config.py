@@ -49,11 +49,8 @@ class EnvConfig:
     masked: bool = MISSING
     mask_check: str = choice("power_flow", "budget")
     opening: bool = MISSING  # false: agents only close breakers (restoration never sheds load)
-    turns: bool = MISSING  # agents take turns, one per step in group order (no joint actions, no conflicts)
     single_agent: bool = MISSING
-    noop: bool = MISSING
     penalty: float = number(le=0)
-    end_on_violation: bool = MISSING
     observation: str = choice("paper", "local")
     reward: str = choice("level", "gain")
 
@@ -76,6 +73,20 @@ class ScenarioConfig:
             if len(getattr(self, name)) != 2 or not 0 <= low <= high:
                 return f"{name}: expected [low, high] with 0 <= low <= high, got {getattr(self, name)}"
         return None
+
+
+@dataclass
+class ExecutionConfig:
+    """How a policy is run, at evaluation and in training's checks alike (marl_restore/policies/recipe.py);
+    a key left unset (None) is the trained run's own in task=evaluate, the ``joint`` recipe's in training."""
+
+    turns: Optional[bool] = MISSING  # the agents take turns from the first step (no joint actions)
+    fill: Optional[str] = choice("none", "greedy_local_priority", optional=True)  # the completion once every agent stays
+    phase_screen: Optional[bool] = MISSING  # an agent skips the closes its own phase measurements say would overload it
+
+    def given(self) -> dict:
+        """The keys set."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
 
 
 @dataclass
@@ -119,9 +130,7 @@ class TrainConfig:
     warmup_frames: int = number(ge=1)
     updates_per_episode: int = number(ge=0)
     repair: bool = MISSING  # the paper's joint-action repair while masked
-    exploration: str = choice("per_agent", "joint")  # per_agent: each agent draws its own eps_i; joint: one draw
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
-    conflicts: bool = MISSING  # also learn that a first choice the repair had to overrule is refused (execution has no repair)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
     teacher: str = choice("greedy", "greedy_multi", "milp")  # who plays them: the look-ahead greedy, its best of three rankings or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
@@ -130,7 +139,6 @@ class TrainConfig:
     validation_scenarios: int = number(ge=1)  # with scenario=random: the greedy checks run on these
     keep_best: bool = MISSING
     best_by: str = choice("fewest_refused", "most_restored")  # keep_best's order of the two check figures
-    check_execution: str = choice("joint", "turns_budget", "turns_priority")  # how the validation checks execute the policy
     target_gap: float = number(ge=0, le=1)
     checkpoint_every: int = number(ge=0)
     resume: Optional[str] = MISSING  # a run directory or runs:/RUN_ID to continue from its last checkpoint
@@ -184,6 +192,12 @@ class TrackingConfig:
 class ReportConfig:
     feeders: list[str] = MISSING  # MLflow experiments (one per feeder) task=report reads
     dir: Optional[str] = MISSING  # the report folder; None = the Hydra run directory
+    standings: bool = MISSING  # also write standings.md (held-out test-split evaluation runs) into the folder
+    readme: bool = MISSING  # rewrite README.md's standings block (in the current directory) with the same table
+
+    def check(self) -> str | None:
+        if self.readme and not self.standings:
+            return "readme: copies the standings table into README.md; it needs report.standings=true"
 
 
 @dataclass
@@ -201,6 +215,15 @@ class MapConfig:
     state: str = choice("optimum", "post_outage", "none")
 
 
+# policy= names that are not a trained run (marl_restore/tasks/evaluate.py)
+BASELINE_POLICIES = ("greedy", "greedy_multi", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
+
+
+def section(*tasks: str, default: Any = MISSING) -> Any:
+    """A top-level key read by these tasks (``"*"``: every task)."""
+    return field(default=default, metadata={"tasks": tasks})
+
+
 @dataclass
 class UIConfig:
     url: str = MISSING  # task=ui_links: the MLflow UI's address its links start with
@@ -208,33 +231,59 @@ class UIConfig:
 
 @dataclass
 class Config:
-    task: str = MISSING
-    seed: int = number(ge=0)
-    experiment_name: str = MISSING
-    plan: Optional[str] = MISSING
-    policy: Optional[str] = MISSING
-    fill: str = choice("none", "greedy_local", "greedy_local_budget", "greedy_local_priority")  # task=evaluate, a learned policy: the turn-taking completion
-    turns: bool = MISSING  # task=evaluate, a learned policy: its agents take turns from the first step
-    phase_screen: bool = MISSING  # task=evaluate, a learned policy: skip closes the agent's own phase measurements rule out
-    feeder: FeederConfig = MISSING
-    feeders: FeedersConfig = MISSING
-    env: EnvConfig = MISSING
-    scenario: ScenarioConfig = MISSING
-    scenarios: ScenariosConfig = MISSING
-    agent: AgentConfig = MISSING
-    train: TrainConfig = MISSING
-    collector: CollectorConfig = MISSING
-    optimum: OptimumConfig = MISSING
-    tracking: TrackingConfig = MISSING
-    report: ReportConfig = MISSING
-    benchmark: BenchmarkConfig = MISSING
-    map: MapConfig = MISSING
-    ui: UIConfig = MISSING
+    task: str = section("*")
+    seed: int = field(default=MISSING, metadata={"ge": 0, "tasks": ("train", "evaluate", "benchmark")})
+    experiment_name: str = section("*")
+    plan: Optional[str] = section("check")
+    policy: Optional[str] = section("evaluate")
+    execution: ExecutionConfig = section("train", "evaluate")
+    feeder: FeederConfig = section("*")
+    feeders: FeedersConfig = section("*")
+    env: EnvConfig = section("train", "evaluate", "benchmark")
+    scenario: ScenarioConfig = section("train", "evaluate", "benchmark")
+    scenarios: ScenariosConfig = section("evaluate")
+    agent: AgentConfig = section("train", "benchmark")
+    train: TrainConfig = section("train", "benchmark")
+    collector: CollectorConfig = section("train", "benchmark")
+    optimum: OptimumConfig = section("*")
+    tracking: TrackingConfig = section("*")
+    report: ReportConfig = section("report")
+    benchmark: BenchmarkConfig = section("benchmark")
+    map: MapConfig = section("feeder_map")
+    ui: UIConfig = section("ui_links")
 
     def check(self) -> str | None:
-        if self.train.check_execution != "joint" and self.env.observation != "local":
-            return (f"train.check_execution: {self.train.check_execution} runs the local greedy completion, which "
-                    f"needs env.observation=local (got {self.env.observation})")
+        """The checks across sections, before any work."""
+        learns = self.task in ("train", "benchmark")
+        if self.task == "train" and self.execution.fill not in (None, "none") and self.env.observation != "local":
+            return (f"execution.fill: {self.execution.fill} reads the local observation, which needs "
+                    f"env.observation=local (got {self.env.observation})")
+        if self.task == "evaluate" and self.execution.given() and self.policy in BASELINE_POLICIES:
+            return f"execution: the recipe runs a learned policy, not policy={self.policy}"
+        if learns and self.agent.network == "breakers" and self.env.observation != "local":
+            return "agent.network: breakers reads the local observation, which needs env.observation=local"
+        if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):
+            return f"collector: worker collectors ship MLP weights only, not agent.network={self.agent.network}"
+
+
+# where things are and how a run is shown or resumed, not what it computes (a resumed run may change them)
+RUN_ONLY = ("tracking.", "feeders.", "optimum.cache", "train.resume", "train.progress", "train.log_every",
+            "train.torch_threads", "train.objective", "train.solution_repeats")
+
+
+def sections(task: str) -> tuple[str, ...]:
+    """The top-level keys ``task`` reads."""
+    return tuple(f.name for f in dataclasses.fields(Config) if {"*", task} & set(f.metadata["tasks"]))
+
+
+def other_tasks_keys(task: str) -> tuple[str, ...]:
+    """The top-level keys only other tasks read."""
+    return tuple(f.name for f in dataclasses.fields(Config) if f.name not in sections(task))
+
+
+def matches(key: str, patterns: tuple[str, ...]) -> bool:
+    """``key`` is one of ``patterns``, or inside one ending with a dot (a section)."""
+    return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
 
 
 def validate(node: Any, path: str = "") -> None:

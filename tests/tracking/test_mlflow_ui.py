@@ -30,7 +30,8 @@ def store(tmp_path_factory, marl_cli):
     assert proc.returncode == 0, proc.stderr[-3000:]
     uri, evaluations = f"sqlite:///{folder}/mlflow.db", {}
     cwd = os.getcwd()
-    for name, extra in (("learned", []), ("turns", ["turns=true", "fill=greedy_local"]), ("baseline", [])):
+    turns = ["execution.turns=true", "execution.fill=greedy_local_priority"]
+    for name, extra in (("learned", []), ("turns", turns), ("baseline", [])):
         (folder / name).mkdir()
         os.chdir(folder / name)
         try:
@@ -97,7 +98,7 @@ def test_the_gaps_view_lists_each_evaluation_by_name_with_its_mean_gap_in_percen
     client = MlflowClient(tracking_uri=uri)
     rows = {e["run_name"]: f"{client.get_run(e['mlflow_run_id']).data.metrics['mean_gap_pct']:g}"
             for e in evaluations.values()}
-    assert set(rows) == {"ieee13_scenarios s0", "ieee13_scenarios s0 · turns · fill", "greedy_local"}
+    assert set(rows) == {"ieee13_scenarios s0", "ieee13_scenarios s0 · turns · fill priority", "greedy_local"}
     text = page_text(browser, links["gaps"], [*rows, "mean_gap_pct", *rows.values()], shots / "gaps_view.png")
     assert "mean_gap_pct" in text and "ieee13-test-s0-n3" in text  # the column and the scenario set
     lines = text.splitlines()
@@ -108,8 +109,8 @@ def test_the_gaps_view_lists_each_evaluation_by_name_with_its_mean_gap_in_percen
 
     model = client.get_run(evaluations["learned"]["trained_run_id"]).outputs.model_outputs[0].model_id
     text = page_text(browser, f"{server}/#/experiments/{links['experiment_id']}/models/{model}",
-                     ["mean_gap_pct", "ieee13_scenarios s0 · turns · fill"], shots / "model_page.png")
-    assert "dqn_policy" in text and "ieee13_scenarios s0 · turns · fill" in text and "greedy_local" not in text
+                     ["mean_gap_pct", "ieee13_scenarios s0 · turns · fill priority"], shots / "model_page.png")
+    assert "dqn_policy" in text and "ieee13_scenarios s0 · turns · fill priority" in text and "greedy_local" not in text
 
     (compare,) = links["compare"]
     text = page_text(browser, compare["link"], list(rows), shots / "compare_page.png")

@@ -30,7 +30,7 @@ def store(tmp_path_factory, marl_cli):
     assert proc.returncode == 0, proc.stderr[-3000:]
     uri, evaluations = f"sqlite:///{folder}/mlflow.db", {}
     cwd = os.getcwd()
-    turns = ["execution.turns=true", "execution.fill=greedy_local_priority"]
+    turns = ["execution.turns=true", "execution.fill=greedy_local_priority", "env.observation=local"]
     for name, extra in (("learned", []), ("turns", turns), ("baseline", [])):
         (folder / name).mkdir()
         os.chdir(folder / name)

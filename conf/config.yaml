@@ -13,7 +13,7 @@ defaults:
   - execution: default  # how a policy is run (training's checks, task=evaluate): default | joint | turns
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
-task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
+task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders | ui_links
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, greedy_local,
@@ -95,6 +95,9 @@ optimum:
 
 map:
   state: optimum     # task=feeder_map highlights: optimum (the optimum task's answer) | post_outage | none (layout only)
+
+ui:
+  url: http://127.0.0.1:5000   # task=ui_links: the MLflow UI's address its links start with (make ui: UI_PORT)
 
 hydra:
   job:

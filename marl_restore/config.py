@@ -241,6 +241,11 @@ def section(*tasks: str, default: Any = MISSING) -> Any:
 
 
 @dataclass
+class UIConfig:
+    url: str = MISSING  # task=ui_links: the MLflow UI's address its links start with
+
+
+@dataclass
 class Config:
     task: str = section("*")
     seed: int = field(default=MISSING, metadata={"ge": 0, "tasks": ("train", "evaluate", "benchmark")})
@@ -262,6 +267,7 @@ class Config:
     report: ReportConfig = section("report")
     benchmark: BenchmarkConfig = section("benchmark")
     map: MapConfig = section("feeder_map")
+    ui: UIConfig = section("ui_links")
 
     def check(self) -> str | None:
         """The checks across sections, before any work."""

@@ -17,7 +17,7 @@ defaults:
 task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
-policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, greedy_local,
+policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, rollout, greedy_local,
                      #   greedy_local_clock, greedy_island_clock or milp
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
@@ -64,6 +64,11 @@ scenarios:           # the held-out set task=evaluate runs on (disjoint from tra
   split: test
   count: 100
   seed: 0
+
+rollout:             # task=evaluate policy=rollout: each step scores candidate moves by completing the scenario
+                     #   with the base policy from each, and follows the best complete plan found so far
+  candidates: 8      # moves scored per step: the plan's next one, each ranking's best, then per kW (1: the base's plan)
+  base: greedy_multi # greedy_multi: the look-ahead greedy's best of three rankings | greedy: per kW alone
 
 tracking:
   uri: null            # null = $MLFLOW_TRACKING_URI or sqlite mlflow.db in the working directory

@@ -85,6 +85,15 @@ class ExecutionConfig:
 
 
 @dataclass
+class RolloutConfig:
+    """``policy=rollout`` (marl_restore/policies/rollout.py): each step's candidate moves, each completed by
+    the base policy."""
+
+    candidates: int = number(ge=1)  # candidate moves scored per step (1: the base's own plan)
+    base: str = choice("greedy_multi", "greedy")  # the policy that completes each candidate
+
+
+@dataclass
 class ScenariosConfig:
     """A held-out scenario set (task=evaluate): scenario ``i`` of ``split`` from ``seed``."""
 
@@ -205,7 +214,7 @@ class MapConfig:
 
 
 # policy= names that are not a trained run (marl_restore/tasks/evaluate.py)
-BASELINE_POLICIES = ("greedy", "greedy_multi", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
+BASELINE_POLICIES = ("greedy", "greedy_multi", "rollout", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
 
 
 def section(*tasks: str, default: Any = MISSING) -> Any:
@@ -226,6 +235,7 @@ class Config:
     env: EnvConfig = section("train", "evaluate", "benchmark")
     scenario: ScenarioConfig = section("train", "evaluate", "benchmark")
     scenarios: ScenariosConfig = section("evaluate")
+    rollout: RolloutConfig = section("evaluate")
     agent: AgentConfig = section("train", "benchmark")
     train: TrainConfig = section("train", "benchmark")
     collector: CollectorConfig = section("train", "benchmark")

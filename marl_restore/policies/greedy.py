@@ -43,6 +43,65 @@ RANKINGS = {
     "priority": lambda m: (-m[3], -m[0], -m[1], len(m[2])),
 }
 
+Move = tuple[int, ...]  # the breakers a move closes, from the energized island outwards
+
+
+class Moves:
+    """The look-ahead moves of the grid's active scenario (``forbidden``: breakers that may not close,
+    default the scenario's out-of-service ones), ranked and checked; ``checks`` counts the feasibility
+    checks asked, ``power_flows()`` the solves since it was built (those the grid had not cached)."""
+
+    def __init__(self, grid: RestorationGrid, forbidden: frozenset[int] | None = None):
+        self.grid, self.graph = grid, _section_graph(grid)
+        self.forbidden = grid.forbidden if forbidden is None else forbidden
+        self.value = np.bincount(grid.load_section, weights=grid.load_rated_kw * grid.load_weight,
+                                 minlength=grid.n_sections)
+        self.kw = np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
+        self.checks, self._solves = 0, grid.solve_cache_info().misses
+
+    def power_flows(self) -> int:
+        return self.grid.solve_cache_info().misses - self._solves
+
+    def ranked(self, state: tuple[int, ...], *rankings: str) -> dict[str, list[Move]]:
+        """Every move from ``state`` in each of ``rankings``' orders (keys of ``RANKINGS``)."""
+        found = _moves(self.grid, self.graph, state, self.value, self.kw, self.forbidden)
+        return {r: [tuple(path) for _, _, path, _ in sorted(found, key=RANKINGS[r])] for r in rankings}
+
+    def feasible(self, state: tuple[int, ...], move: Move) -> bool:
+        self.checks += 1
+        return self.grid.is_feasible(after(state, move))
+
+    def first_feasible(self, state: tuple[int, ...], ranking: str) -> Move | None:
+        """The move ``ranking`` takes from ``state``: its best one that keeps the grid feasible."""
+        return next((m for m in self.ranked(state, ranking)[ranking] if self.feasible(state, m)), None)
+
+    def run(self, state: tuple[int, ...], ranking: str) -> list[Move]:
+        """The greedy's moves from ``state`` under ``ranking``, until none is feasible."""
+        taken = []
+        while (move := self.first_feasible(state, ranking)) is not None:
+            taken.append(move)
+            state = after(state, move)
+        return taken
+
+
+def after(state: tuple[int, ...], move: Move) -> tuple[int, ...]:
+    """``state`` with ``move``'s breakers closed."""
+    nxt = list(state)
+    for b in move:
+        nxt[b] = 1
+    return tuple(nxt)
+
+
+def switching_sequence(state: tuple[int, ...], moves: list[Move]) -> list[list[int]]:
+    """The breaker states of ``moves`` from ``state``, one close each: a move's breakers close farthest
+    first, so only its last close energizes anything."""
+    sequence = []
+    for move in moves:
+        for b in reversed(move):
+            state = after(state, (b,))
+            sequence.append(list(state))
+    return sequence
+
 
 def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value: np.ndarray,
            kw: np.ndarray, forbidden: frozenset[int]) -> list[tuple[float, float, list[int], float]]:
@@ -76,38 +135,28 @@ def _moves(grid: RestorationGrid, graph: nx.Graph, state: tuple[int, ...], value
     return moves
 
 
+def plan_record(grid: RestorationGrid, policy: str, taken: list[Move], moves: Moves, start: float, **extra) -> dict:
+    """A centralized plan: ``taken`` from the post-outage state as a switching sequence, with what its
+    final state restores (cached power flow), the checks and power flows of ``moves`` and the seconds
+    since ``start``."""
+    state = grid.post_outage_state
+    for move in taken:
+        state = after(state, move)
+    result = grid.evaluate(state)
+    return {"policy": policy, "state": list(state), "sequence": switching_sequence(grid.post_outage_state, taken),
+            "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
+            "restored_kw": result.restored_kw, "checks": moves.checks, "power_flows": moves.power_flows(), **extra,
+            "seconds": time.perf_counter() - start}
+
+
 def greedy_plan(grid: RestorationGrid, forbidden: frozenset[int] | None = None, ranking: str = "per_kw") -> dict:
     """The look-ahead greedy from the post-outage state, on the grid's active scenario. ``forbidden``:
     breakers that may not close (default: the scenario's out-of-service ones); ``ranking``: a key of
     ``RANKINGS``."""
-    forbidden = grid.forbidden if forbidden is None else forbidden
     start = time.perf_counter()
-    graph = _section_graph(grid)
-    per_load = grid.load_rated_kw * grid.load_weight
-    value = np.bincount(grid.load_section, weights=per_load, minlength=grid.n_sections)
-    kw = np.bincount(grid.load_section, weights=grid.load_rated_kw, minlength=grid.n_sections)
-    state = grid.post_outage_state
-    sequence, checks = [], 0
-    while True:
-        moves = sorted(_moves(grid, graph, state, value, kw, forbidden), key=RANKINGS[ranking])
-        for _, _, path, _ in moves:
-            nxt = list(state)
-            for b in path:
-                nxt[b] = 1
-            checks += 1
-            if grid.is_feasible(nxt):
-                for b in reversed(path):  # farthest first: only the last close energizes anything
-                    step = list(sequence[-1] if sequence else state)
-                    step[b] = 1
-                    sequence.append(tuple(step))
-                state = tuple(nxt)
-                break
-        else:
-            break
-    result = grid.evaluate(state)
-    return {"policy": "greedy", "state": list(state), "sequence": [list(s) for s in sequence],
-            "restored_weighted": result.restored_weighted, "restored_rated_kw": result.restored_rated_kw,
-            "restored_kw": result.restored_kw, "checks": checks, "seconds": time.perf_counter() - start}
+    moves = Moves(grid, forbidden)
+    taken = moves.run(grid.post_outage_state, ranking)
+    return plan_record(grid, "greedy", taken, moves, start)
 
 
 def greedy_multi_plan(grid: RestorationGrid) -> dict:
@@ -116,7 +165,7 @@ def greedy_multi_plan(grid: RestorationGrid) -> dict:
     plans = [greedy_plan(grid, ranking=r) for r in RANKINGS]
     best = max(plans, key=lambda p: p["restored_weighted"])  # max keeps the first of equals
     return {**best, "policy": "greedy_multi", "ranking": list(RANKINGS)[plans.index(best)],
-            "checks": sum(p["checks"] for p in plans), "seconds": sum(p["seconds"] for p in plans)}
+            **{k: sum(p[k] for p in plans) for k in ("checks", "power_flows", "seconds")}}
 
 
 GREEDY_PLANS = {"greedy": greedy_plan, "greedy_multi": greedy_multi_plan}  # centralized plans by policy name

@@ -4,7 +4,7 @@
         scenarios.split=test scenarios.count=100 scenarios.seed=0
 
 ``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
-logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock), ``greedy_island_clock`` (that clock with its island's
+logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``rollout`` (the base-policy rollout on either, ``rollout.*``), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock), ``greedy_island_clock`` (that clock with its island's
 broadcast budget and reference phasors: not decentralized, the value of sharing them) or ``milp`` (the
 per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
 distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import csv
 import dataclasses
+import functools
 import statistics
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from ..optimum import ScenarioOptima
 from ..optimum.plan import milp_plan
 from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
 from ..policies.budget import LocalBudget, screened
+from ..policies.rollout import rollout_plan
 from ..policies.recipe import default_recipe, executor
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id
@@ -52,10 +54,10 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     """(name, run function, the trained run's id or None, the execution recipe or None): ``run()`` restores
     the grid's active scenario."""
     source = cfg.policy
-    if source in GREEDY_PLANS:
-        plan = GREEDY_PLANS[source]
-        return source, lambda: (lambda p: execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]))(
-            plan(grid)), None, None
+    if source in GREEDY_PLANS or source == "rollout":
+        plan = GREEDY_PLANS.get(source) or functools.partial(rollout_plan, **dataclasses.asdict(cfg.rollout))
+        return source, lambda: (lambda p: {**execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]),
+                                           "power_flows": p["power_flows"]})(plan(grid)), None, None
     if source == "milp":
         return source, lambda: milp_plan(cfg, grid), None, None
     env_cfg = cfg.env
@@ -122,6 +124,7 @@ def evaluate_task(cfg: Config) -> dict:
                      "gap_to_bound": 1 - result["restored_weighted"] / bound if bound else 0.0,
                      "steps": result["steps"], "violations": result["violations"], "rejected": result["rejected"],
                      "solution_seconds": result["solution_seconds"], "decision_seconds": result["decision_seconds"],
+                     "power_flows": result.get("power_flows"),  # a centralized plan's solves (cache misses)
                      "optimum_seconds": optimum.get("seconds", 0.0), "optimum_cached": optimum.get("cached", False)})
     grid.set_scenario(Scenario())
     out = run_dir()

@@ -35,9 +35,9 @@ from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
 from ..optimum import ScenarioOptima
 from ..optimum.plan import milp_plan
-from ..policies import GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan
+from ..policies import (GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan,
+                        rollout_plan)
 from ..policies.budget import LocalBudget, screened
-from ..policies.rollout import rollout_plan
 from ..policies.recipe import default_recipe, executor
 from ..policies.phase import phase_screened
 from ..policies.load import fetch_run, load_weights, run_config, trained_run_id

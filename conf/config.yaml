@@ -92,10 +92,12 @@ optimum:
   method: auto       # auto: enumeration up to max_enumeration_states, the MILP above | enumeration | milp
   max_enumeration_states: 1048576   # exact enumeration up to 2^20 breaker states
   cache: true        # reuse an optimum solved before for the same spec, feeder files, options and code (user cache dir)
-  milp:              # bound MILP (HiGHS) + OpenDSS checks and cuts until proven (docs/optimum.md)
+  milp:              # bound MILP (HiGHS or SCIP) + OpenDSS checks and cuts until proven (docs/optimum.md)
     gap: 1.0e-4      # relative gap (bound - answer) / bound at which the answer counts as optimal
     time_limit: 900  # seconds for the whole proof loop; when it ends first the status is "bounded"
-    max_rounds: 5000 # MILP solve + OpenDSS check rounds, the same cap
+    max_rounds: 5000 # MILP solve + OpenDSS check rounds, the same cap (highs only)
+    solver: highs    # highs: rounds of fresh HiGHS solves, each candidate checked and cut | scip: one SCIP
+                     #   branch-and-cut tree per island, the OpenDSS check a lazy constraint (same rows and cuts)
 
 map:
   state: optimum     # task=feeder_map highlights: optimum (the optimum task's answer) | post_outage | none (layout only)

@@ -148,11 +148,14 @@ class TrainConfig:
 @dataclass
 class MILPConfig:
     """The bound MILP's proof loop (optimum/milp/solve.py): ``gap`` relative bound - answer that counts
-    as proven, ``time_limit`` seconds for the whole loop, ``max_rounds`` solve + check rounds."""
+    as proven, ``time_limit`` seconds for the whole loop, ``max_rounds`` solve + check rounds (HiGHS),
+    ``solver`` highs (rounds of fresh solves) or scip (one branch-and-cut tree per island, the OpenDSS
+    check a lazy constraint: optimum/milp/scip.py)."""
 
     gap: float = number(gt=0, lt=1)
     time_limit: float = number(gt=0)
     max_rounds: int = number(ge=1)
+    solver: str = choice("highs", "scip")
 
 
 @dataclass

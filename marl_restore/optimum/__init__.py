@@ -26,6 +26,7 @@ __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests"
            "ScenarioOptima", "write_entry"]
 
 METHODS = ("auto", "enumeration", "milp")
+MILP_SOLVERS = ("highs", "scip")
 
 
 def milp_options(milp: dict | None) -> dict:
@@ -35,10 +36,12 @@ def milp_options(milp: dict | None) -> dict:
     if unknown:
         raise ConfigError(f"optimum.milp: unknown key '{sorted(unknown)[0]}' (keys: {sorted(fields)})")
     opts = {**default_milp_options(), **(milp or {})}
+    if opts["solver"] not in MILP_SOLVERS:
+        raise ConfigError(f"optimum.milp.solver: '{opts['solver']}' is not one of {list(MILP_SOLVERS)}")
     for k, v in opts.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
+        if k != "solver" and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise ConfigError(f"optimum.milp.{k}: expected a number, got {v!r}")
-    return {k: (int(v) if fields[k] in (int, "int") else float(v)) for k, v in opts.items()}
+    return {k: (v if k == "solver" else int(v) if fields[k] in (int, "int") else float(v)) for k, v in opts.items()}
 
 
 def resolve_method(grid: RestorationGrid, method: str, max_states: int) -> str:
@@ -70,6 +73,7 @@ def optimum_summary(grid: RestorationGrid, found: dict) -> dict:
                                                                                          best.der_phase_loading)),
         "states_checked": found.get("states_checked"), "states_feasible": found.get("states_feasible"),
         "rounds": found.get("milp_rounds", 0), "milp_rounds": found.get("milp_rounds"),
+        "milp_solver": found.get("solver"), "milp_nodes": found.get("nodes"),
         "milp_cuts": found.get("cuts"), "milp_cuts_consistent": found.get("cuts_consistent"),
         "milp_rows_consistent": found.get("rows_consistent"),
         "milp_build_seconds": found.get("milp_build_seconds"), "milp_solve_seconds": found.get("milp_solve_seconds"),

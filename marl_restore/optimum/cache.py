@@ -20,6 +20,7 @@ from ..grid.feeders import default_cache_dir, file_digests, manifest_files
 OPTIMUM_MODEL_VERSION = 8  # 8: an answer the rows cut off is `bounded` (rows_consistent); ties to the watt
 # Their versions are part of the cache key too: this package, the power flow, the MILP solver.
 KEY_DISTRIBUTIONS = ("marl_restore", "opendssdirect.py", "dss-python", "highspy")
+SOLVER_DISTRIBUTIONS = {"scip": "pyscipopt"}  # a solver's own package, in the key of its results only
 # A cache entry without these is foreign or damaged, and is solved again.
 ENTRY_KEYS = ("cache_key", "method", "status", "feasible", "optimum_weighted", "optimum_kw", "optimum_rated_kw",
               "optimum_state", "upper_bound_weighted", "seconds")
@@ -41,9 +42,14 @@ def cache_key(grid: RestorationGrid, method: str, options: dict) -> str:
     scenario, the feeder files on disk, the method and its options, and the code versions."""
     spec = dataclasses.asdict(grid.spec)
     del spec["source"]
+    options, versions = dict(options), KEY_DISTRIBUTIONS
+    if options.get("solver") == "highs":  # the HiGHS loop's keys as before the solver option
+        del options["solver"]
+    elif "solver" in options:
+        versions = (*versions, SOLVER_DISTRIBUTIONS[options["solver"]])
     inputs = {"spec": spec, "scenario": grid.scenario.key, "feeder_files": feeder_file_digests(grid), "method": method,
               "options": options,
-              "model_version": OPTIMUM_MODEL_VERSION, "versions": {d: version(d) for d in KEY_DISTRIBUTIONS}}
+              "model_version": OPTIMUM_MODEL_VERSION, "versions": {d: version(d) for d in versions}}
     return hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
 
 

@@ -139,18 +139,27 @@ class IslandModel:
         flow = m[g.end] - m[g.start]
         return flow[:, :n], flow[:, n]
 
-    def _tangent_rows(self, point: dict[int, float]) -> None:
+    def tangents(self, point: dict[int, float]) -> list[tuple[dict[int, float], float]]:
         """loss >= psi(e0) + grad psi(e0) (e - e0) at e0 = ``point``, for kW (r) and kvar (x): a
-        tangent of a convex function lies below it everywhere, so every state keeps its real losses."""
+        tangent of a convex function lies below it everywhere, so every state keeps its real losses.
+        Rows as (column -> coefficient, lower bound)."""
         coef, const = self._flow_coef
         e0 = np.array([point.get(s, 0.0) for s in self.island.sections])
         x0 = coef @ e0 + const
+        rows = []
         for loss, a in ((self.loss_p, self.groups.r), (self.loss_q, self.groups.x)):
             slope = (2 * a * x0) @ coef
             rhs = float((a * (2 * x0 * const - x0 * x0)).sum())
             terms = {self.e[s]: -float(v) for s, v in zip(self.island.sections, slope) if v > 1e-12}
-            self._row({loss: 1.0, **terms}, rhs, INF)
+            rows.append(({loss: 1.0, **terms}, rhs))
+        return rows
+
+    def _tangent_rows(self, point: dict[int, float]) -> list[tuple[dict[int, float], float]]:
+        rows = self.tangents(point)
+        for terms, lower in rows:
+            self._row(terms, lower, INF)
             self.dynamic_rows += 1
+        return rows
 
     def loss_bound(self, on: set[int]) -> float:
         """psi of a state: the kW the island's series losses take at least."""
@@ -160,11 +169,13 @@ class IslandModel:
         x = coef @ np.array([1.0 if s in on else 0.0 for s in self.island.sections]) + const
         return float((self.groups.r * x * x).sum())
 
-    def add_tangent(self, on: set[int]) -> None:
-        if self.groups is not None:
-            point = {s: 1.0 for s in on}
-            self.tangent_points.append(point)
-            self._tangent_rows(point)
+    def add_tangent(self, on: set[int]) -> list[tuple[dict[int, float], float]]:
+        """The loss tangents at the state ``on`` (rows over columns, as added; none without loss groups)."""
+        if self.groups is None:
+            return []
+        point = {s: 1.0 for s in on}
+        self.tangent_points.append(point)
+        return self._tangent_rows(point)
 
     # ------------------------------------------------------------------ per scenario
     def set_scenario(self, data: ScenarioData) -> None:
@@ -249,15 +260,21 @@ class IslandModel:
         """Whether this scenario's rows (cuts and tangents included) admit the island state ``on``: the
         model with every section column fixed to it (an LP). Every OpenDSS-feasible state must pass
         (tests/optimum/test_milp_rows.py)."""
+        return self.completion(on) is not None
+
+    def completion(self, on: set[int]) -> np.ndarray | None:
+        """Every column's value in a solution of the rows with the section columns fixed to ``on`` (an
+        LP: the continuous columns completed), or None when the rows admit no such solution."""
         h, cols = self.h, list(self.e.items())
         for s, c in cols:
             h.changeColBounds(c, float(s in on), float(s in on))
         h.setOptionValue("time_limit", INF)
         h.run()
         infeasible = h.getModelStatus() == highspy.HighsModelStatus.kInfeasible
+        values = None if infeasible else np.asarray(h.getSolution().col_value, dtype=float)
         for s, c in cols:
             h.changeColBounds(c, 0.0, 0.0 if s in self.data.forbidden else 1.0)
-        return not infeasible
+        return values
 
     def everything(self) -> float:
         """The trivial bound: every section that may close energized."""

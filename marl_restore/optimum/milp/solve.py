@@ -166,14 +166,42 @@ def _round(net: Network, k: int, model: IslandModel, search: AnswerSearch, deadl
     return {"bound": bound, "cuts": [c for c in cuts if c]}
 
 
+SOLVERS = ("highs", "scip")
+
+
+def highs_loop(net: Network, models: list[IslandModel], searches: list[AnswerSearch], gap: float, deadline: float,
+               max_rounds: int, warm: bool) -> dict:
+    """Rounds of a fresh HiGHS solve per open island, each candidate checked and cut, until every island
+    is proven or the budget ends. The islands' bounds (HiGHS dual bounds), open islands and counts."""
+    bounds = {k: m.everything() for k, m in enumerate(models)}  # valid before any solve
+    cuts, rounds, open_ = {"cover": 0, "no_good": 0}, 0, set(range(len(models)))
+    while open_ and rounds < max_rounds and time.perf_counter() < deadline:
+        rounds += 1
+        for k in sorted(open_):
+            out = _round(net, k, models[k], searches[k], deadline, warm)
+            bounds[k] = searches[k].value if out is None else min(bounds[k], out["bound"])
+            for kind in (out or {}).get("cuts", []):
+                cuts[kind] += 1
+            if bounds[k] - searches[k].value <= gap * max(bounds[k], 1e-9):
+                open_.discard(k)
+    return {"bounds": bounds, "open": open_, "cuts": cuts, "rounds": rounds,
+            "solve_seconds": sum(m.solve_seconds for m in models)}
+
+
 def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 900.0, max_rounds: int = 1000,
-               net: Network | None = None, models: list[IslandModel] | None = None, start=None) -> dict:
+               solver: str = "highs", net: Network | None = None, models: list[IslandModel] | None = None,
+               start=None) -> dict:
     """The best OpenDSS-feasible state found and the MILP's bound on every state's weighted load.
 
-    ``net``/``models``: built once per feeder and reused across scenarios (``Network.refresh`` and
-    ``set_scenario`` on each). ``start``: a breaker state (e.g. the greedy's), the answer search's
-    first answer per island where it passes the check, and HiGHS's first incumbent every round.
+    ``solver``: ``highs`` (rounds of fresh solves, at most ``max_rounds``) or ``scip`` (one
+    branch-and-cut tree per island with the OpenDSS check as a lazy constraint, ``scip.py``), on the
+    same rows. ``net``/``models``: built once per feeder and reused across scenarios
+    (``Network.refresh`` and ``set_scenario`` on each). ``start``: a breaker state (e.g. the greedy's),
+    the answer search's first answer per island where it passes the check, and the solver's first
+    incumbent (every round for HiGHS).
     """
+    if solver not in SOLVERS:
+        raise ValueError(f"optimum.milp.solver: '{solver}' is not one of {list(SOLVERS)}")
     begin = time.perf_counter()
     deadline = begin + time_limit
     if net is None:
@@ -189,35 +217,31 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     build = time.perf_counter() - begin
     post = grid.evaluate(grid.post_outage_state)
     if not post.feasible:  # the cores alone fail: every state holds them (docs/optimum.md)
-        return _result(grid, net, "infeasible", post, 0.0, 0, build, begin, {"network": net, "models": models})
+        return _result(grid, net, "infeasible", post, 0.0, 0, build, begin,
+                       {"network": net, "models": models, "solver": solver})
     searches = [AnswerSearch(net, m, k) for k, m in enumerate(models)]
     if start is not None:
         for search in searches:
             search.seed(start)
-    bounds = {k: m.everything() for k, m in enumerate(models)}  # valid before any solve
-    cuts, rounds, open_ = {"cover": 0, "no_good": 0}, 0, set(range(len(models)))
-    while open_ and rounds < max_rounds and time.perf_counter() < deadline:
-        rounds += 1
-        for k in sorted(open_):
-            out = _round(net, k, models[k], searches[k], deadline, start is not None)
-            bounds[k] = searches[k].value if out is None else min(bounds[k], out["bound"])
-            for kind in (out or {}).get("cuts", []):
-                cuts[kind] += 1
-            if bounds[k] - searches[k].value <= gap * max(bounds[k], 1e-9):
-                open_.discard(k)
+    if solver == "scip":
+        from .scip import scip_loop
+
+        loop = scip_loop(net, models, searches, gap, deadline)
+    else:
+        loop = highs_loop(net, models, searches, gap, deadline, max_rounds, start is not None)
     state = tuple(max(island_state(net, s.k, s.best)[b] for s in searches) for b in range(len(grid.breaker_names)))
     best = grid.evaluate_fresh(state)
     consistent = all(m.satisfies_cuts(s.best) for m, s in zip(models, searches))
     # the rows themselves must admit the feasible answer (the per-phase balances: docs/optimum.md)
     admitted = all(m.admits(s.best) for m, s in zip(models, searches))
-    bound = data.core_weighted + sum(bounds.values())
-    status = "optimal" if not open_ and consistent and admitted else "bounded"
-    solve_seconds = sum(m.solve_seconds for m in models)
-    extra = {"cuts": cuts, "cuts_consistent": consistent, "rows_consistent": admitted, "islands": len(models),
-             "milp_solve_seconds": solve_seconds,
+    bound = data.core_weighted + sum(loop["bounds"].values())
+    status = "optimal" if not loop["open"] and consistent and admitted else "bounded"
+    extra = {"cuts": loop["cuts"], "cuts_consistent": consistent, "rows_consistent": admitted, "islands": len(models),
+             "milp_solve_seconds": loop["solve_seconds"], "solver": solver,
+             **{k: loop[k] for k in ("nodes", "tangents", "injected") if k in loop},
              "network": net, "models": models,  # for the next scenario of this grid (ScenarioOptima)
-             "verify_seconds": time.perf_counter() - begin - build - solve_seconds}
-    return _result(grid, net, status, best, bound, rounds, build, begin, extra)
+             "verify_seconds": time.perf_counter() - begin - build - loop["solve_seconds"]}
+    return _result(grid, net, status, best, bound, loop["rounds"], build, begin, extra)
 
 
 def _result(grid, net, status, best, bound, rounds, build, start, extra) -> dict:

@@ -98,6 +98,7 @@ optimum:
     max_rounds: 5000 # MILP solve + OpenDSS check rounds, the same cap (highs only)
     solver: highs    # highs: rounds of fresh HiGHS solves, each candidate checked and cut | scip: one SCIP
                      #   branch-and-cut tree per island, the OpenDSS check a lazy constraint (same rows and cuts)
+  workers: 1         # processes solving per-scenario optima at once (optimum.parallel.fill_optima; spawned, one grid each)
 
 map:
   state: optimum     # task=feeder_map highlights: optimum (the optimum task's answer) | post_outage | none (layout only)

@@ -173,6 +173,7 @@ class OptimumConfig:
     max_enumeration_states: int = number(ge=1)
     cache: bool = MISSING
     milp: MILPConfig = MISSING
+    workers: int = number(ge=1)  # processes solving per-scenario optima at once (optimum.parallel.fill_optima)
 
 
 @dataclass

@@ -21,7 +21,8 @@ from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, opti
                     write_entry)
 from .enumerate import enumerate_optimum
 
-__all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "milp_options", "optimum_cache_dir",
+__all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "fill_optima", "milp_options",
+           "optimum_cache_dir",
            "optimum_from_config", "optimum_summary", "optimum_task", "read_entry", "resolve_method", "solve_optimum",
            "ScenarioOptima", "write_entry"]
 
@@ -200,3 +201,6 @@ def optimum_task(cfg: Config) -> dict:
           f"critical){bound}{rounds}, closed: {', '.join(s['closed_breakers']) or 'none'}"
           f"{' (from the cache)' if s['cached'] else ''}")
     return {"task": "optimum", **summary}
+
+
+from .parallel import fill_optima  # noqa: E402  (it uses ScenarioOptima above)

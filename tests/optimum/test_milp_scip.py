@@ -200,3 +200,20 @@ def test_the_scip_model_has_the_highs_rows(shared_grid):
     assert costs == pytest.approx(np.asarray(lp.col_cost_)) and costs.max() > 0
     binaries = [v for v in tree.scip.getVars() if v.vtype() in ("INTEGER", "BINARY")]
     assert len(binaries) == len(model.e)
+
+
+@pytest.mark.slow
+def test_scip_proves_the_highs_optimum_of_ieee8500_test_scenario_9(shared_grid):
+    """A case where dual presolve reductions cut off the feasible optimum (bound 7254.17 against HiGHS's
+    feasible 7278.71) until they were turned off (scip.py ``_params``)."""
+    from marl_restore.policies import greedy_multi_plan
+
+    grid = shared_grid("ieee8500")
+    draw_scenario(grid, RANDOM, 9)
+    start = greedy_multi_plan(grid)["state"]
+    found = {solver: solve_milp(grid, solver=solver, time_limit=300, start=start) for solver in ("highs", "scip")}
+    for solver, f in found.items():
+        assert f["status"] == "optimal", solver
+    a, b = found["highs"], found["scip"]
+    assert a["best"].restored_weighted <= b["upper_bound_weighted"] + 1e-6
+    assert b["best"].restored_weighted <= a["upper_bound_weighted"] + 1e-6

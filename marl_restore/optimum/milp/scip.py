@@ -13,7 +13,8 @@ loop's. What differs is the search: one tree instead of a fresh solve per round.
   ``solve.cuts_for``) and a loss tangent where its loss column sits below the loss bound, added as
   global constraints; one that passes is offered to the answer search (no repair: the tree's next
   candidates do better, IEEE8500 test scenarios 0 and 2 at 60 s);
-- ``conslock``: every section column is locked both ways, so no dual reduction fixes one on the
+- ``conslock``: every section column is locked both ways, and dual reductions are off besides (with
+  them on, presolve cut off a feasible optimum: ``_params``), so nothing fixes a section on the
   strength of rows that do not see the OpenDSS limits.
 
 The warm start (``start``, checked by the answer search) is each tree's first incumbent, its
@@ -71,9 +72,11 @@ class OpenDSSCheck(Conshdlr):
         return {"result": self.tree.enforce(self._on(None), lp=False)}
 
     def conslock(self, constraint, locktype, nlockspos, nlocksneg):
-        both = nlockspos + nlocksneg
+        scip, both = self.tree.scip, nlockspos + nlocksneg
+        transformed = scip.getStage() >= 2  # SCIP_STAGE_TRANSFORMING: the transformed constraint's variables
         for c in self.tree.section_cols:
-            self.tree.scip.addVarLocksType(self.tree.vars[c], locktype, both, both)
+            var = scip.getTransformedVar(self.tree.vars[c]) if transformed else self.tree.vars[c]
+            scip.addVarLocksType(var, locktype, both, both)
 
 
 class IslandTree:
@@ -119,6 +122,11 @@ class IslandTree:
     def _params(self, gap: float) -> None:
         s = self.scip
         s.setRealParam("limits/gap", gap)
+        # No dual reductions: with them on (the locks above notwithstanding) presolve cut off the optimum
+        # of IEEE8500 test scenario 9 (bound 7254.17, HiGHS's feasible answer 7278.71); off, or with
+        # presolve off, SCIP proves 7278.71. Primal reductions hold whatever the handler forbids.
+        s.setBoolParam("misc/allowstrongdualreds", False)
+        s.setBoolParam("misc/allowweakdualreds", False)
         s.setIntParam("misc/usesymmetry", 0)  # symmetry handling cannot see the OpenDSS constraint
         s.setIntParam("constraints/components/maxprerounds", 0)  # nor can the component split
         s.setIntParam("constraints/components/propfreq", -1)

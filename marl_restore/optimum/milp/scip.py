@@ -168,6 +168,8 @@ class IslandTree:
         self.pending.clear()
         if on is None:
             return SCIP_RESULT.CONSADDED if added else SCIP_RESULT.INFEASIBLE
+        if not self.radial(on):  # a pseudo solution breaking a tree row: the linear rows (enforced after) reject it
+            return SCIP_RESULT.CONSADDED if added else SCIP_RESULT.FEASIBLE
         self.checks += 1
         if self.passes(on):
             self.search.offer(on)

@@ -11,8 +11,9 @@ loop's. What differs is the search: one tree instead of a fresh solve per round.
 - ``consenfolp`` / ``consenfops``: the LP (or pseudo) solution being enforced is checked (that
   solution, never the incumbent); a failing one earns the HiGHS loop's cuts (cover or no-good,
   ``solve.cuts_for``) and a loss tangent where its loss column sits below the loss bound, added as
-  global constraints; one that passes is offered to the answer search (no repair: the tree's next
-  candidates do better, IEEE8500 test scenarios 0 and 2 at 60 s);
+  global constraints; one that passes is offered to the answer search. A failing one is repaired by
+  the answer search only while the answer lags more than ``REPAIR_GAP`` behind it, and a better
+  answer becomes SCIP's incumbent;
 - ``conslock``: every section column is locked both ways, and dual reductions are off besides (with
   them on, presolve cut off a feasible optimum: ``_params``), so nothing fixes a section on the
   strength of rows that do not see the OpenDSS limits.
@@ -38,6 +39,11 @@ from .solve import HIGHS_GAP_SHARE, cuts_for, island_state, no_good
 
 TANGENT_TOL = 1e-6  # kW, as the HiGHS loop's (solve.py)
 INTEGRAL = 1e-6
+# A failing candidate is repaired (solve.AnswerSearch.repair) only while the answer lies this far below
+# it: near the end the tree's own candidates do better (IEEE8500 test scenarios 0 and 2 at 60 s, repair
+# every time: 5489.94 and 6036.73; never: 5490.27 and 6037.34), far from it the tree alone can miss a
+# good answer for long (IEEE8500 test scenario 2 with dual reductions off, never: 6028.78 after 60 s)
+REPAIR_GAP = 5e-3
 
 
 class OpenDSSCheck(Conshdlr):
@@ -88,7 +94,7 @@ class IslandTree:
         self.section_cols = [model.e[s] for s in self.sections]
         self.pending: list[set[int]] = []
         self.cuts = {"cover": 0, "no_good": 0}
-        self.checks = self.tangents = self.injected = 0
+        self.checks = self.tangents = self.injected = self.repairs = 0
         self.solve_seconds = 0.0
         self.scip = Model()
         self.scip.hideOutput()
@@ -180,6 +186,12 @@ class IslandTree:
             for terms, lower in self.model.add_tangent(on):
                 self.add_row(terms, lower, None)
             self.tangents += 1
+        if self.search.weight(on) - self.search.value > REPAIR_GAP * self.search.weight(on):
+            before = self.search.value  # the answer lags far behind: the answer search's repair
+            self.search.repair(on)
+            if self.search.value > before + 1e-9:
+                self.repairs += 1
+                self.inject(self.search.best)
         return SCIP_RESULT.CONSADDED
 
     def _loss_value(self) -> float:
@@ -248,4 +260,5 @@ def scip_loop(net: Network, models: list[IslandModel], searches: list, gap: floa
     cuts = {kind: sum(t.cuts[kind] for t in trees) for kind in ("cover", "no_good")}
     return {"bounds": bounds, "open": open_, "cuts": cuts, "rounds": sum(t.checks for t in trees),
             "nodes": sum(t.nodes() for t in trees), "tangents": sum(t.tangents for t in trees),
-            "injected": sum(t.injected for t in trees), "solve_seconds": sum(t.solve_seconds for t in trees)}
+            "injected": sum(t.injected for t in trees), "repairs": sum(t.repairs for t in trees),
+            "solve_seconds": sum(t.solve_seconds for t in trees)}

@@ -238,7 +238,7 @@ def solve_milp(grid: RestorationGrid, *, gap: float = 1e-4, time_limit: float = 
     status = "optimal" if not loop["open"] and consistent and admitted else "bounded"
     extra = {"cuts": loop["cuts"], "cuts_consistent": consistent, "rows_consistent": admitted, "islands": len(models),
              "milp_solve_seconds": loop["solve_seconds"], "solver": solver,
-             **{k: loop[k] for k in ("nodes", "tangents", "injected") if k in loop},
+             **{k: loop[k] for k in ("nodes", "tangents", "injected", "repairs") if k in loop},
              "network": net, "models": models,  # for the next scenario of this grid (ScenarioOptima)
              "verify_seconds": time.perf_counter() - begin - build - loop["solve_seconds"]}
     return _result(grid, net, status, best, bound, loop["rounds"], build, begin, extra)

@@ -133,6 +133,13 @@ class IslandTree:
         # presolve off, SCIP proves 7278.71. Primal reductions hold whatever the handler forbids.
         s.setBoolParam("misc/allowstrongdualreds", False)
         s.setBoolParam("misc/allowweakdualreds", False)
+        # cuts added in the tree are linear constraints: separated at every node, so their rows reach
+        # the LP where they are violated (by default only at the root)
+        s.setIntParam("constraints/linear/sepafreq", 1)
+        # best bound first, no plunging: each candidate checked is the best of the relaxation so far, as in
+        # the HiGHS loop's rounds (IEEE8500 test scenario 6 at 60 s: bound 5720.54 against 6213.13)
+        s.setIntParam("nodeselection/bfs/stdpriority", 1000000)
+        s.setIntParam("nodeselection/bfs/maxplungedepth", 0)
         s.setIntParam("misc/usesymmetry", 0)  # symmetry handling cannot see the OpenDSS constraint
         s.setIntParam("constraints/components/maxprerounds", 0)  # nor can the component split
         s.setIntParam("constraints/components/propfreq", -1)
@@ -180,8 +187,12 @@ class IslandTree:
         if self.passes(on):
             self.search.offer(on)
             return SCIP_RESULT.CONSADDED if added else SCIP_RESULT.FEASIBLE
-        if self.model.satisfies_cuts(on):
-            self._cut(on)
+        if not self.model.satisfies_cuts(on):
+            # a cut of its own is in the model but not in this LP yet: no new constraint, so no CONSADDED
+            # (SCIP would re-solve the same LP for ever); INFEASIBLE makes it branch (or cut the node off
+            # once every section is fixed), which the cut, a valid constraint, allows
+            return SCIP_RESULT.CONSADDED if added else SCIP_RESULT.INFEASIBLE
+        self._cut(on)
         if lp and self.model.loss_bound(on) > self._loss_value() + TANGENT_TOL:
             for terms, lower in self.model.add_tangent(on):
                 self.add_row(terms, lower, None)

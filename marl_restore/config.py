@@ -180,11 +180,14 @@ class TrainConfig:
 @dataclass
 class MILPConfig:
     """The bound MILP's proof loop (optimum/milp/solve.py): ``gap`` relative bound - answer that counts
-    as proven, ``time_limit`` seconds for the whole loop, ``max_rounds`` solve + check rounds."""
+    as proven, ``time_limit`` seconds for the whole loop, ``max_rounds`` solve + check rounds (HiGHS),
+    ``solver`` highs (rounds of fresh solves) or scip (one branch-and-cut tree per island, the OpenDSS
+    check a lazy constraint: optimum/milp/scip.py)."""
 
     gap: float = number(gt=0, lt=1)
     time_limit: float = number(gt=0)
     max_rounds: int = number(ge=1)
+    solver: str = choice("highs", "scip")
 
 
 @dataclass
@@ -203,6 +206,7 @@ class OptimumConfig:
     max_enumeration_states: int = number(ge=1)
     cache: bool = MISSING
     milp: MILPConfig = MISSING
+    workers: int = number(ge=1)  # processes solving per-scenario optima at once (optimum.parallel.fill_optima)
 
 
 @dataclass
@@ -287,6 +291,8 @@ class Config:
                     f"env.observation=local (got {self.env.observation})")
         if self.task == "evaluate" and self.execution.given() and self.policy in BASELINE_POLICIES:
             return f"execution: the recipe runs a learned policy, not policy={self.policy}"
+        if self.optimum.workers > 1 and not self.optimum.cache:
+            return "optimum.workers: the worker processes hand their optima over through the cache (optimum.cache=true)"
         if learns and self.agent.network == "breakers" and self.env.observation != "local":
             return "agent.network: breakers reads the local observation, which needs env.observation=local"
         if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):

@@ -32,7 +32,7 @@ from ..env import RestorationEnv, sampler
 from ..errors import ConfigError
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
-from ..optimum import ScenarioOptima
+from ..optimum import ScenarioOptima, fill_optima
 from ..optimum.plan import milp_plan
 from ..policies import (GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan,
                         rollout_plan)
@@ -111,6 +111,8 @@ def evaluate_task(cfg: Config) -> dict:
     # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
     optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
     indices, out = scenario_list(cfg, grid), run_dir()
+    if cfg.optimum.workers > 1:  # the optima first, in worker processes, into the cache the loop then reads
+        fill_optima(cfg, indices)
     partial = PartialResults(cfg, out, len(indices))
     header = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name}
     with partial.stop_on_signals():

@@ -77,14 +77,10 @@ def test_unmasked_selection_does_not_repair(env):
     assert all(int(out[g, "action"]) == unmasked.n_actions[g] - 1 for g in unmasked.group_names)
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory, marl_cli):
-    tmp_path = tmp_path_factory.mktemp("train")
-    proc = marl_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=30", "seed=3")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    (tmp_path / "stdout").write_text(proc.stdout)
-    (tmp_path / "stderr").write_text(proc.stderr)
-    return tmp_path
+@pytest.fixture
+def short_run(masked_run):
+    """The session's 30-episode ieee13_masked run (seed 3): its folder, holding run/, mlflow.db, stdout, stderr."""
+    return masked_run.parent
 
 
 def test_console_is_plain_and_the_job_log_holds_the_run(short_run):
@@ -229,6 +225,7 @@ def test_failed_run_ends_failed_and_says_so(tmp_path, marl_cli):
     assert run.info.status == "FAILED" and run.data.tags["status"] == "failed"
 
 
+@pytest.mark.slow  # task=benchmark times every lever, spawned workers too
 def test_benchmark_compares_the_fast_and_the_naive_configuration(tmp_path, marl_cli):
     proc = marl_cli(tmp_path, "task=benchmark", "benchmark.env_steps=20", "benchmark.train_episodes=2",
                    "benchmark.repeats=1", "benchmark.lever_repeats=1", "benchmark.optimum_scenarios=2")

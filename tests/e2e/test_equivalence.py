@@ -1,20 +1,15 @@
 """Speed-only changes leave results unchanged: the caches and the fast island bookkeeping."""
 
 import json
-import os
-import subprocess
-import sys
 
 import networkx as nx
 import numpy as np
 import pytest
 
-from marl_restore.grid import RestorationGrid
-
 
 @pytest.mark.parametrize("name", ["ieee123", "ieee8500"])
-def test_budget_screen_matches_an_independent_island_count(name):
-    grid = RestorationGrid(name)
+def test_budget_screen_matches_an_independent_island_count(name, shared_grid):
+    grid = shared_grid(name, coupling="networked")
     rng = np.random.default_rng(2)
     tol = 1.0 + grid.spec.limits.der_tolerance
     outcomes = set()
@@ -37,20 +32,16 @@ def test_budget_screen_matches_an_independent_island_count(name):
     assert outcomes == {False, True}
 
 
-def _train(tmp_path, tag, *overrides):
-    run = tmp_path / tag
-    proc = subprocess.run(
-        [sys.executable, "-m", "marl_restore", "+experiment=ieee13_masked", "train.episodes=20", "seed=5",
-         f"hydra.run.dir={run}", f"tracking.uri=sqlite:///{tmp_path}/mlflow.db", "train.progress=false", *overrides],
-        cwd=tmp_path, env={**os.environ, "MARL_RESTORE_CACHE": str(tmp_path / "cache")},
-        capture_output=True, text=True, timeout=600)
+def _train(marl_cli, tmp_path, tag, *overrides):
+    """The pinned run's configuration (conftest's pinned_run) with ``overrides``: its results."""
+    proc = marl_cli(tmp_path, "+experiment=ieee13_masked", "train.episodes=20", "seed=5", *overrides, run=tag)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads((run / "results.json").read_text())
+    return json.loads((tmp_path / tag / "results.json").read_text())
 
 
-def test_training_is_the_same_without_any_cache(tmp_path):
-    cached = _train(tmp_path, "cached")
-    uncached = _train(tmp_path, "uncached", "feeder.cache_size=0")
+def test_training_is_the_same_without_any_cache(tmp_path, pinned_run, marl_cli):
+    cached = json.loads((pinned_run / "results.json").read_text())
+    uncached = _train(marl_cli, tmp_path, "uncached", "feeder.cache_size=0")
     for key in ("restored_weighted", "optimality_gap", "violations_train", "selected_episode",
                 "final_policy_value", "closed_breakers", "frames"):
         assert cached[key] == uncached[key], key
@@ -60,11 +51,11 @@ def test_training_is_the_same_without_any_cache(tmp_path):
         15670.0, ["cb645", "cb634", "cb671"], 200)
 
 
-def test_a_degenerate_random_scenario_is_the_fixed_case(tmp_path):
+def test_a_degenerate_random_scenario_is_the_fixed_case(tmp_path, pinned_run, marl_cli):
     """scenario=random with every range collapsed onto the spec's values draws the base case at every
     reset: the run must equal scenario=fixed bit for bit (the scenario machinery is neutral)."""
-    fixed = _train(tmp_path, "fixed", "scenario=fixed")
-    neutral = _train(tmp_path, "neutral", "scenario=random", "scenario.der_available=[1,1]",
+    fixed = json.loads((pinned_run / "results.json").read_text())  # ieee13_masked: scenario=fixed
+    neutral = _train(marl_cli, tmp_path, "neutral", "scenario=random", "scenario.der_available=[1,1]",
                      "scenario.load_scale=[1,1]", "scenario.priority_probability=0", "scenario.stuck_open=0",
                      "scenario.faulted=0", "train.validation_scenarios=1")
     for key in ("restored_weighted", "violations_train", "closed_breakers", "frames"):

@@ -52,8 +52,14 @@ def test_spec_sizes_match_the_paper(name, grids):
     assert all(grid.breaker_loads) and len(set(grid.load_names)) == len(grid.load_names)
 
 
-def test_committed_spec_is_what_the_partition_tool_writes(name):
-    assert spec_path(name).read_text() == render(build(name))
+@pytest.fixture(scope="module")
+def case(name):
+    """What the partition tool builds (it compiles the raw feeder): once per feeder."""
+    return build(name)
+
+
+def test_committed_spec_is_what_the_partition_tool_writes(name, case):
+    assert spec_path(name).read_text() == render(case)
 
 
 def test_committed_case_carries_the_documented_critical_set(name, grids):
@@ -67,15 +73,14 @@ def test_committed_case_carries_the_documented_critical_set(name, grids):
     assert {b.weight for b in load_spec(name).with_weights("uniform").breakers} == {1.0}
 
 
-def test_partition_keeps_ties_on_cores_and_ders_sized_to_load(name):
-    case = build(name)
+def test_partition_keeps_ties_on_cores_and_ders_sized_to_load(case, grids):
     for mg in case.microgrids:
         assert mg.der_bus in mg.core and mg.breakers
         for tie in mg.ties:  # a tie's ends on this side are in the core
             u, v = case.topo.edge_of(tie)
             assert {u, v} & mg.buses <= mg.core
     # Each unit carries its core alone (isolated, every breaker open) with the plan's headroom ...
-    alone = RestorationGrid(name, coupling="isolated").reset()
+    alone = grids["isolated"].reset()
     assert alone.feasible
     assert max(alone.der_phase_loading) <= 1 / case.plan.core_headroom + 1e-6
     assert all(kw <= mg.der_kw / case.plan.core_headroom + 1e-6 for kw, mg in zip(alone.der_kw, case.microgrids))

@@ -79,8 +79,8 @@ def test_milp_on_ieee123_networked_is_proven_and_locally_best():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("coupling", ["isolated", "networked"])
-def test_milp_on_ieee8500_is_proven_and_locally_best(coupling):
-    grid = RestorationGrid("ieee8500", coupling=coupling)
+def test_milp_on_ieee8500_is_proven_and_locally_best(coupling, shared_grid):
+    grid = shared_grid("ieee8500", coupling=coupling)
     found = solve_milp(grid)
     assert_proven_and_locally_best(grid, found, proven=coupling == "isolated")  # networked: bounded at 900 s
     if coupling == "networked":

@@ -92,11 +92,11 @@ def test_reference_phase_disc_holds_every_feasible_state(coupling):
     assert closest > 0.9, closest
 
 
-def test_transformer_losses_in_the_bound_hold_on_ieee8500():
+def test_transformer_losses_in_the_bound_hold_on_ieee8500(shared_grid):
     """IEEE8500's service transformers (core kW at v_min, winding copper) take the bound from about a
     third of the engine's losses to about two thirds, and never above them: greedy answers and feasible
     parts of them, in the base case and two test scenarios."""
-    grid = RestorationGrid("ieee8500", coupling="networked")
+    grid = shared_grid("ieee8500", coupling="networked")
     sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
     net = read_network(grid)
     assert net.core_loss[:, 0].sum() > 20.0 and net.core_loss[:, 1].sum() > 50.0  # 549 service units, 0.2 % / 0.5 % of kVA

@@ -25,8 +25,8 @@ def maximal_states(grid, rng, count):
 
 
 @pytest.mark.parametrize("feeder,walks", [("ieee13", 8), ("ieee123", 8), ("ieee8500", 4)])
-def test_rows_admit_every_maximal_feasible_state_and_reject_most_beyond(feeder, walks):
-    grid = RestorationGrid(feeder, coupling="networked")
+def test_rows_admit_every_maximal_feasible_state_and_reject_most_beyond(feeder, walks, shared_grid):
+    grid = shared_grid(feeder, coupling="networked")
     sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
     net = read_network(grid)
     rng = np.random.default_rng(0)

@@ -25,13 +25,9 @@ def cli(tmp_path, *args):
                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    tmp_path = tmp_path_factory.mktemp("scenarios")
-    proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=6",
-               "train.validation_scenarios=2", "train.solution_repeats=1", "train.demonstrations=5")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return tmp_path / "run"
+@pytest.fixture
+def trained(scenarios_run):
+    return scenarios_run
 
 
 @pytest.mark.parametrize("policy", ["greedy", "greedy_multi", "milp", "greedy_local", "greedy_local_clock", "greedy_island_clock", "trained"])
@@ -233,11 +229,16 @@ def checks(store: str, run_id: str) -> dict[int, tuple[float, float]]:
     return {e: (share[e], refused[e]) for e in share}
 
 
-def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
+def test_keep_best_executes_the_best_check(trained):
     """The executed policy is the best check under train.best_by (ties: the later one)."""
     first = json.loads((trained / "results.json").read_text())  # ieee13_scenarios.yaml: most_restored
     seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
     assert first["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
+
+
+@pytest.mark.slow  # two more trainings
+def test_keep_best_ranks_the_checks_by_train_best_by(tmp_path):
+    """The same training ranked both ways: the checks agree, the selections follow train.best_by."""
     runs = {}
     for order in ("most_restored", "fewest_refused"):  # the same training, ranked both ways
         (tmp_path / order).mkdir()
@@ -253,6 +254,7 @@ def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
     assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
 
 
+@pytest.mark.slow  # two trainings
 def test_checks_can_execute_the_policy_as_task_evaluate_turns_and_budget_does(tmp_path):
     """train.check_execution changes what the checks measure, not the training."""
     from mlflow.tracking import MlflowClient

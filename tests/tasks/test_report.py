@@ -4,7 +4,6 @@ and a store without runs as one error line."""
 
 import csv
 import json
-import os
 import socket
 import statistics
 import subprocess
@@ -26,11 +25,10 @@ def sweep(tmp_path_factory):
     """Four training runs as one Hydra multirun into one store, then the report (in-process)."""
     tmp = tmp_path_factory.mktemp("sweep")
     uri = f"sqlite:///{tmp}/mlflow.db"
-    env = {**os.environ, "MARL_RESTORE_CACHE": str(tmp / "cache")}
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "-m", f"+experiment={','.join(EXPERIMENTS)}",
                            "seed=0,1", "train.episodes=6", "train.eval_every=3", "train.target_gap=0.8",
                            "train.solution_repeats=1", "train.progress=false", f"tracking.uri={uri}",
-                           f"hydra.sweep.dir={tmp}/multirun"], cwd=tmp, env=env, capture_output=True, text=True,
+                           f"hydra.sweep.dir={tmp}/multirun"], cwd=tmp, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = [json.loads(p.read_text()) for p in sorted((tmp / "multirun").glob("*/results.json"))]

@@ -48,7 +48,9 @@ OVERRIDES = ["+experiment=ieee13_scenarios", "agent.network=mlp", "train.warmup_
              "train.updates_per_episode=3", "train.eps_max=0.5", "train.demonstrations=3"]  # greedy steps too: the weight sync counts
 
 
-@pytest.mark.parametrize("extra", [[], ["train.conflicts=true", "train.eps_max=1.0", "train.eps_decay=0.0"]], ids=["plain", "conflicts"])
+@pytest.mark.parametrize("extra", [[], pytest.param(["train.conflicts=true", "train.eps_max=1.0", "train.eps_decay=0.0"],
+                                                    marks=pytest.mark.slow)],  # a second spawned worker
+                         ids=["plain", "conflicts"])
 def test_one_worker_gives_the_in_process_results_exactly(extra):
     cfg = compose(OVERRIDES + extra)
     here, there = collect(cfg, 4, False), collect(cfg, 4, True)

@@ -179,6 +179,7 @@ def wait_for_episode(tmp_path: Path, proc, episode: int) -> str:
     raise AssertionError(proc.stderr.read() if proc.poll() is not None else "the run did not get there in time")
 
 
+@pytest.mark.slow  # a real process stopped and a second one resuming it
 def test_sigterm_before_the_first_checkpoint_keeps_one_and_the_run_resumes_to_the_end(tmp_path, marl_cli):
     """A real training process, SIGTERMed mid-run before its first checkpoint interval: MLflow KILLED (never
     FINISHED), a checkpoint of the last episode done that loads; train.resume=runs:/RUN_ID finishes it."""

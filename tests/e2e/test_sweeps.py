@@ -33,6 +33,7 @@ def job_results(tmp_path: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((tmp_path / "sweep").glob("*/results.json"))]
 
 
+@pytest.mark.slow  # sweeps: two trainings per test, launched by the plugins
 @pytest.mark.parametrize("launcher, plugin", [("parallel", "hydra_plugins.hydra_joblib_launcher"),
                                               ("local", "hydra_plugins.hydra_submitit_launcher")])
 def test_two_job_sweep_finishes_both_runs_in_one_store(tmp_path, launcher, plugin):
@@ -48,6 +49,7 @@ def test_two_job_sweep_finishes_both_runs_in_one_store(tmp_path, launcher, plugi
         assert len(list((tmp_path / "sweep" / ".submitit").glob("*/*_log.out"))) == 2
 
 
+@pytest.mark.slow
 def test_optuna_sweeper_minimises_the_returned_objective(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
     _, runs = sweep(tmp_path, "hydra/sweeper=optuna_lr", "hydra.sweeper.n_trials=2")
@@ -70,6 +72,7 @@ def test_objective_is_a_results_key_of_a_training_run():
         objective(OmegaConf.create({"train": {"objective": "gap"}}), {"task": "train", "optimality_gap": 0.25})
 
 
+@pytest.mark.slow
 def test_a_failing_job_is_recorded_and_the_sweep_goes_on_then_exits_non_zero(tmp_path):
     """Job 0 has a bad value, job 1 fails mid-run (its first checkpoint cannot be written), job 2 completes."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"

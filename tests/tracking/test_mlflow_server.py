@@ -16,6 +16,8 @@ from mlflow.tracking import MlflowClient
 from marl_restore.config import compose
 from marl_restore.tasks.evaluate import evaluate_task
 
+pytestmark = pytest.mark.slow  # each test starts a real mlflow server (~30 s cold on 2 busy cores)
+
 STARTUP_SECONDS = 180  # a cold server takes ~30 s on 2 busy cores
 
 
@@ -128,7 +130,6 @@ def start_and_kill_the_server_mid_run(tmp_path, server, *args):
     return proc, runs[0].info.run_id
 
 
-@pytest.mark.slow  # ~90 s on 2 busy cores: the server's restart dominates
 def test_a_server_down_mid_run_gets_everything_once_it_is_back(server, tmp_path):
     proc, run_id = start_and_kill_the_server_mid_run(tmp_path, server, "tracking.retry_seconds=240")
     server.start()  # the run ends meanwhile, or soon after: its deliveries are retried until then

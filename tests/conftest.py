@@ -102,12 +102,11 @@ def pinned_run(tmp_path_factory, marl_cli) -> Path:
 
 
 SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "train.episodes=12", "train.solution_repeats=1",
-                 "train.demonstrations=5")
+                 "train.demonstrations=5", "train.eval_every=3", "train.validation_scenarios=3")
 
 
 @pytest.fixture(scope="session")
 def scenarios_run(tmp_path_factory, marl_cli) -> Path:
     """IEEE13 ieee13_scenarios (local observations, random scenarios, demonstrations), 12 episodes with a
-    check every 6 on 2 validation scenarios: a learned policy for task=evaluate."""
-    return trained_once(tmp_path_factory, marl_cli, "scenarios_run", *SCENARIOS_RUN, "train.eval_every=6",
-                        "train.validation_scenarios=2")
+    check every 3 on 3 validation scenarios, trained joint: a learned policy for task=evaluate."""
+    return trained_once(tmp_path_factory, marl_cli, "scenarios_run", *SCENARIOS_RUN)

@@ -25,6 +25,11 @@ def cli(tmp_path, *args):
                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
 
 
+# conftest's scenarios_run: ieee13_scenarios, 12 episodes, a check every 3 on 3 validation scenarios
+SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "train.episodes=12", "train.solution_repeats=1",
+                 "train.demonstrations=5", "train.eval_every=3", "train.validation_scenarios=3")
+
+
 @pytest.fixture
 def trained(scenarios_run):
     return scenarios_run
@@ -50,28 +55,23 @@ def test_evaluate_runs_every_policy_on_five_held_out_scenarios(policy, trained, 
     assert (tmp_path / "gap_distribution.png").stat().st_size > 5000
 
 
-def test_fill_completes_a_learned_policy_that_stops(trained, tmp_path, monkeypatch):
-    """fill=greedy_local (and its budget-screened variants) on the same scenarios: never less restored
-    than without (it only adds closes that pass the check), 0 violations; refused for a baseline."""
+def test_the_execution_recipe_completes_a_learned_policy_and_is_refused_for_a_baseline(trained, tmp_path, monkeypatch):
+    """The run's own recipe with no flags; the local greedy completion never restores less than the plain
+    joint steps (it only adds closes that pass the check); execution=turns 0 violations; refused for a baseline."""
     monkeypatch.chdir(tmp_path)
-    overrides = ["scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
-    names = ("greedy_local", "greedy_local_budget", "greedy_local_priority")
-    plain, *fills = (evaluate_task(compose(overrides + extra)) for extra in ([], *([f"fill={n}"] for n in names)))
-    for filled, name in zip(fills, names):
-        assert filled["fill"] == name and filled["violations"] == 0
-        for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
-            assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
-        assert filled["mean_gap"] <= plain["mean_gap"] + 1e-9
-    with pytest.raises(ConfigError, match="fill: completes a learned policy"):
-        evaluate_task(compose(["scenario=random", "policy=greedy", "fill=greedy_local"]))
-    taking_turns = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local"]))
-    assert taking_turns["turns"] and taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
-    with pytest.raises(ConfigError, match="turns: a learned policy's execution"):
-        evaluate_task(compose(["scenario=random", "policy=greedy_local", "turns=true"]))
-    screened = evaluate_task(compose(overrides + ["turns=true", "fill=greedy_local", "phase_screen=true"]))
-    assert screened["phase_screen"] and screened["violations"] == 0 and screened["scenarios"] == 5
-    with pytest.raises(ConfigError, match="phase_screen: screens a learned policy's closes"):
-        evaluate_task(compose(["scenario=random", "policy=greedy", "phase_screen=true"]))
+    overrides = ["task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=5", "scenarios.seed=11"]
+    plain = evaluate_task(compose(overrides))
+    assert plain["execution"] == {"turns": False, "fill": "none", "phase_screen": False}  # the run trained joint
+    filled = evaluate_task(compose(overrides + ["execution=joint", "execution.fill=greedy_local_priority"]))
+    assert filled["execution"]["fill"] == "greedy_local_priority" and filled["violations"] == 0
+    for a, b in zip(plain["per_scenario"], filled["per_scenario"]):
+        assert a["scenario"] == b["scenario"] and b["restored_weighted"] >= a["restored_weighted"] - 1e-6
+    taking_turns = evaluate_task(compose(overrides + ["execution=turns"]))
+    assert taking_turns["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
+    assert taking_turns["violations"] == 0 and taking_turns["scenarios"] == 5
+    for baseline in ("greedy", "greedy_local"):
+        with pytest.raises(ConfigError, match=f"execution: the recipe runs a learned policy, not policy={baseline}"):
+            evaluate_task(compose(["task=evaluate", "scenario=random", f"policy={baseline}", "execution=turns"]))
 
 
 def test_fill_takes_turns_and_bans_what_was_refused():
@@ -205,6 +205,18 @@ def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, t
     assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
     assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == str(trained)
     assert {"scenarios.csv", "gap_distribution.png"} <= {f.path for f in client.list_artifacts(run.info.run_id)}
+    from marl_restore.config import ExecutionConfig
+    from marl_restore.policies.recipe import label
+    from marl_restore.tracking.evaluation import evaluation_runs
+    from marl_restore.tracking.standings import standings
+
+    recipe = label(ExecutionConfig(**out["execution"]))
+    assert run.data.tags["execution"] == recipe
+    sets = standings(client, evaluation_runs(client, ["ieee13"]), tmp_path)  # the report's standings
+    (entry,) = [e for e in sets if any(r.get("run_id") == run.info.run_id for r in e["rows"])]
+    seed = client.get_run(training).data.tags["seed"]
+    name = f"learned {client.get_run(training).info.run_name} seed {seed}, execution={recipe}"
+    assert entry["rows"][0]["policy"] == "optimum" and [r["policy"] for r in entry["rows"] if r["learned"]] == [name]
     records, _ = finished_runs(client, ["ieee13"])  # task=report reads training runs only
     assert training in {r.run_id for r in records} and out["mlflow_run_id"] not in {r.run_id for r in records}
 
@@ -233,46 +245,58 @@ def test_keep_best_executes_the_best_check(trained):
     """The executed policy is the best check under train.best_by (ties: the later one)."""
     first = json.loads((trained / "results.json").read_text())  # ieee13_scenarios.yaml: most_restored
     seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
+    assert len(seen) == 4 and first["final_policy_value"] == pytest.approx(seen[12][0])  # eval_every=3
     assert first["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
 
 
-@pytest.mark.slow  # two more trainings
-def test_keep_best_ranks_the_checks_by_train_best_by(tmp_path):
-    """The same training ranked both ways: the checks agree, the selections follow train.best_by."""
-    runs = {}
-    for order in ("most_restored", "fewest_refused"):  # the same training, ranked both ways
-        (tmp_path / order).mkdir()
-        proc = cli(tmp_path / order, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
-                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-                   f"train.best_by={order}")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        runs[order] = json.loads((tmp_path / order / "run" / "results.json").read_text())
-    seen = checks(f"sqlite:///{tmp_path / 'most_restored'}/mlflow.db", runs["most_restored"]["mlflow_run_id"])
-    assert seen == checks(f"sqlite:///{tmp_path / 'fewest_refused'}/mlflow.db", runs["fewest_refused"]["mlflow_run_id"])
-    assert len(seen) == 4 and runs["most_restored"]["final_policy_value"] == pytest.approx(seen[12][0])
-    assert runs["most_restored"]["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
-    assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
+@pytest.mark.slow  # one more training
+def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
+    """The same training ranked the other way: the same checks, the selection follows train.best_by."""
+    first = json.loads((trained / "results.json").read_text())
+    seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
+    proc = cli(tmp_path, *SCENARIOS_RUN, "train.best_by=fewest_refused")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    other = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert seen == checks(f"sqlite:///{tmp_path}/mlflow.db", other["mlflow_run_id"])
+    assert other["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
 
 
-@pytest.mark.slow  # two trainings
-def test_checks_can_execute_the_policy_as_task_evaluate_turns_and_budget_does(tmp_path):
-    """train.check_execution changes what the checks measure, not the training."""
+def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(trained, tmp_path, monkeypatch):
+    """execution=turns changes what the checks measure, not the training; the run records the recipe, and
+    task=evaluate of the run, with no flags, executes it so: on the checks' own validation scenarios it
+    restores what the check of the selected episode measured."""
     from mlflow.tracking import MlflowClient
 
-    histories = {}
-    for mode in ("joint", "turns_budget"):
-        (tmp_path / mode).mkdir()
-        proc = cli(tmp_path / mode, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
-                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-                   f"train.check_execution={mode}")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        out = json.loads((tmp_path / mode / "run" / "results.json").read_text())
-        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / mode}/mlflow.db")
-        histories[mode] = {key: [m.value for m in sorted(client.get_metric_history(out["mlflow_run_id"], key),
-                                                         key=lambda m: m.step)]
+    from marl_restore.env import sampler
+    from marl_restore.grid import RestorationGrid
+
+    histories, runs = {}, {}
+    for mode in ("joint", "turns"):  # joint: the session's scenarios_run (execution unset trains joint)
+        folder = trained if mode == "joint" else tmp_path / mode / "run"
+        if mode == "turns":
+            (tmp_path / mode).mkdir()
+            proc = cli(tmp_path / mode, *SCENARIOS_RUN, "execution=turns")
+            assert proc.returncode == 0, proc.stderr[-3000:]
+        runs[mode] = json.loads((folder / "results.json").read_text())
+        client = MlflowClient(tracking_uri=f"sqlite:///{folder.parent}/mlflow.db")
+        histories[mode] = {key: {m.step: m.value for m in client.get_metric_history(runs[mode]["mlflow_run_id"], key)}
                            for key in ("train/return", "check/policy_share")}
-    assert histories["joint"]["train/return"] == histories["turns_budget"]["train/return"]
-    assert histories["joint"]["check/policy_share"] != histories["turns_budget"]["check/policy_share"]
-    for mode in ("turns_budget", "turns_priority"):
-        with pytest.raises(ConfigError, match=f"train.check_execution: {mode} .* env.observation=local"):
-            compose(["+experiment=ieee13_masked", f"train.check_execution={mode}"])
+    assert histories["joint"]["train/return"] == histories["turns"]["train/return"]
+    assert histories["joint"]["check/policy_share"] != histories["turns"]["check/policy_share"]
+    monkeypatch.chdir(tmp_path)
+    overrides = ["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
+                 "scenarios.split=val", "scenarios.count=3"]
+    cfg = compose(overrides)
+    out = evaluate_task(cfg)
+    assert out["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": True}
+    grid, draws = RestorationGrid("ieee13"), sampler(cfg, "val", 0)
+    shares = []
+    for i, row in enumerate(out["per_scenario"]):
+        draw_scenario(grid, draws, i)
+        shares.append(row["restored_weighted"] / grid.total_weighted)
+    selected = runs["turns"]["selected_episode"]
+    assert sum(shares) / 3 == pytest.approx(histories["turns"]["check/policy_share"][selected], abs=1e-9)
+    one_key = evaluate_task(compose([*overrides, "execution.phase_screen=false"]))  # the run's recipe but one key
+    assert one_key["execution"] == {"turns": True, "fill": "greedy_local_priority", "phase_screen": False}
+    with pytest.raises(ConfigError, match="execution.fill: greedy_local_priority .* env.observation=local"):
+        compose(["+experiment=ieee13_masked", "execution=turns"])

@@ -199,6 +199,7 @@ def test_bad_training_config_is_one_line(tmp_path, marl_cli):
     assert proc.returncode == 2 and "train.episodes" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # three processes racing to create one store
 def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
     code = ("import sys; from marl_restore.config import compose; from marl_restore.tracking import Tracker\n"
             f"cfg = compose(['tracking.uri=sqlite:///{tmp_path}/mlflow.db'])\n"

@@ -51,6 +51,7 @@ def test_training_is_the_same_without_any_cache(tmp_path, pinned_run, marl_cli):
         15670.0, ["cb645", "cb634", "cb671"], 200)
 
 
+@pytest.mark.slow  # one more training
 def test_a_degenerate_random_scenario_is_the_fixed_case(tmp_path, pinned_run, marl_cli):
     """scenario=random with every range collapsed onto the spec's values draws the base case at every
     reset: the run must equal scenario=fixed bit for bit (the scenario machinery is neutral)."""

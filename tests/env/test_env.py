@@ -218,7 +218,7 @@ SCRIPTS = [  # per step: (mg1, mg2) actions of copy 0 and copy 1
 ]
 
 
-@pytest.mark.parametrize("batched", [SerialEnv, ParallelEnv])
+@pytest.mark.parametrize("batched", [SerialEnv, pytest.param(ParallelEnv, marks=pytest.mark.slow)])  # spawned workers
 def test_batched_envs_match_a_single_env(batched):
     factory = functools.partial(RestorationEnv, "ieee13", horizon=4)
     single = factory()

@@ -70,6 +70,7 @@ def test_a_fetch_that_cannot_get_the_lock_is_one_line(tmp_path, monkeypatch):
     assert not default_cache_dir().exists()
 
 
+@pytest.mark.slow  # three jobs fetch the feeder archive into a cold cache: minutes
 def test_parallel_jobs_on_a_cold_cache_download_once(tmp_path):
     parent = tmp_path / "xdg" / "marl_restore"
     (parent / ".feeders-killed" / "feeders" / "13Bus").mkdir(parents=True)  # a fetch that was killed midway

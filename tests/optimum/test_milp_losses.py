@@ -92,6 +92,7 @@ def test_reference_phase_disc_holds_every_feasible_state(coupling):
     assert closest > 0.9, closest
 
 
+@pytest.mark.slow  # IEEE8500 greedy plans and solves
 def test_transformer_losses_in_the_bound_hold_on_ieee8500(shared_grid):
     """IEEE8500's service transformers (core kW at v_min, winding copper) take the bound from about a
     third of the engine's losses to about two thirds, and never above them: greedy answers and feasible

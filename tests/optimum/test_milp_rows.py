@@ -24,7 +24,8 @@ def maximal_states(grid, rng, count):
         yield state, beyond
 
 
-@pytest.mark.parametrize("feeder,walks", [("ieee13", 8), ("ieee123", 8), ("ieee8500", 4)])
+@pytest.mark.parametrize("feeder,walks", [("ieee13", 8), ("ieee123", 8),
+                                          pytest.param("ieee8500", 4, marks=pytest.mark.slow)])  # IEEE8500: a minute
 def test_rows_admit_every_maximal_feasible_state_and_reject_most_beyond(feeder, walks, shared_grid):
     grid = shared_grid(feeder, coupling="networked")
     sampler = ScenarioSampler(der_available=(0.5, 1.0), load_scale=(0.8, 1.2), split="test")
@@ -49,6 +50,7 @@ def test_rows_admit_every_maximal_feasible_state_and_reject_most_beyond(feeder, 
     assert admitted >= 3 * walks and beyond >= 2 * walks and rejected >= 0.5 * beyond, (admitted, beyond, rejected)
 
 
+@pytest.mark.slow  # two IEEE123 networked MILP proofs
 def test_an_answer_the_rows_cut_off_is_never_called_optimal():
     """A row that is no relaxation (here a breaker-tree row made to forbid a section of the proven
     optimum) can end a proof early; the feasible answer it cuts off (the warm start offers it) then

@@ -34,7 +34,7 @@ def sweep(tmp_path_factory):
     runs = [json.loads(p.read_text()) for p in sorted((tmp / "multirun").glob("*/results.json"))]
     assert sorted((r["experiment"], r["seed"]) for r in runs) == [(e, s) for e in EXPERIMENTS for s in (0, 1)]
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=evaluate", "scenario=fixed", "policy=greedy",
-                           f"tracking.uri={uri}", f"hydra.run.dir={tmp}/greedy"], cwd=tmp, env=env,
+                           f"tracking.uri={uri}", f"hydra.run.dir={tmp}/greedy"], cwd=tmp,
                           capture_output=True, text=True, timeout=300)  # the baseline the report reads
     assert proc.returncode == 0, proc.stderr[-3000:]
     greedy = json.loads((tmp / "greedy" / "results.json").read_text())

@@ -25,13 +25,14 @@ def cli(tmp_path, *args):
                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    tmp_path = tmp_path_factory.mktemp("scenarios")
-    proc = cli(tmp_path, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=6",
-               "train.validation_scenarios=2", "train.solution_repeats=1", "train.demonstrations=5")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return tmp_path / "run"
+# conftest's scenarios_run: ieee13_scenarios, 12 episodes, a check every 3 on 3 validation scenarios
+SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "train.episodes=12", "train.solution_repeats=1",
+                 "train.demonstrations=5", "train.eval_every=3", "train.validation_scenarios=3")
+
+
+@pytest.fixture
+def trained(scenarios_run):
+    return scenarios_run
 
 
 @pytest.mark.parametrize("policy", ["greedy", "greedy_multi", "milp", "greedy_local", "greedy_local_clock", "greedy_island_clock", "trained"])
@@ -245,27 +246,27 @@ def checks(store: str, run_id: str) -> dict[int, tuple[float, float]]:
     return {e: (share[e], refused[e]) for e in share}
 
 
-def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
+def test_keep_best_executes_the_best_check(trained):
     """The executed policy is the best check under train.best_by (ties: the later one)."""
     first = json.loads((trained / "results.json").read_text())  # ieee13_scenarios.yaml: most_restored
     seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
+    assert len(seen) == 4 and first["final_policy_value"] == pytest.approx(seen[12][0])  # eval_every=3
     assert first["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
-    runs = {}
-    for order in ("most_restored", "fewest_refused"):  # the same training, ranked both ways
-        (tmp_path / order).mkdir()
-        proc = cli(tmp_path / order, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
-                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-                   f"train.best_by={order}")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        runs[order] = json.loads((tmp_path / order / "run" / "results.json").read_text())
-    seen = checks(f"sqlite:///{tmp_path / 'most_restored'}/mlflow.db", runs["most_restored"]["mlflow_run_id"])
-    assert seen == checks(f"sqlite:///{tmp_path / 'fewest_refused'}/mlflow.db", runs["fewest_refused"]["mlflow_run_id"])
-    assert len(seen) == 4 and runs["most_restored"]["final_policy_value"] == pytest.approx(seen[12][0])
-    assert runs["most_restored"]["selected_episode"] == max(seen, key=lambda e: (seen[e][0], -seen[e][1], e))
-    assert runs["fewest_refused"]["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
 
 
-def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, monkeypatch):
+@pytest.mark.slow  # one more training
+def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
+    """The same training ranked the other way: the same checks, the selection follows train.best_by."""
+    first = json.loads((trained / "results.json").read_text())
+    seen = checks(f"sqlite:///{trained.parent / 'mlflow.db'}", first["mlflow_run_id"])
+    proc = cli(tmp_path, *SCENARIOS_RUN, "train.best_by=fewest_refused")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    other = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert seen == checks(f"sqlite:///{tmp_path}/mlflow.db", other["mlflow_run_id"])
+    assert other["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
+
+
+def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(trained, tmp_path, monkeypatch):
     """execution=turns changes what the checks measure, not the training; the run records the recipe, and
     task=evaluate of the run, with no flags, executes it so: on the checks' own validation scenarios it
     restores what the check of the selected episode measured."""
@@ -275,14 +276,14 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(tmp_path, 
     from marl_restore.grid import RestorationGrid
 
     histories, runs = {}, {}
-    for mode in ("joint", "turns"):
-        (tmp_path / mode).mkdir()
-        proc = cli(tmp_path / mode, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=3",
-                   "train.validation_scenarios=3", "train.solution_repeats=1", "train.demonstrations=5",
-                   f"execution={mode}")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        runs[mode] = json.loads((tmp_path / mode / "run" / "results.json").read_text())
-        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / mode}/mlflow.db")
+    for mode in ("joint", "turns"):  # joint: the session's scenarios_run (execution unset trains joint)
+        folder = trained if mode == "joint" else tmp_path / mode / "run"
+        if mode == "turns":
+            (tmp_path / mode).mkdir()
+            proc = cli(tmp_path / mode, *SCENARIOS_RUN, "execution=turns")
+            assert proc.returncode == 0, proc.stderr[-3000:]
+        runs[mode] = json.loads((folder / "results.json").read_text())
+        client = MlflowClient(tracking_uri=f"sqlite:///{folder.parent}/mlflow.db")
         histories[mode] = {key: {m.step: m.value for m in client.get_metric_history(runs[mode]["mlflow_run_id"], key)}
                            for key in ("train/return", "check/policy_share")}
     assert histories["joint"]["train/return"] == histories["turns"]["train/return"]

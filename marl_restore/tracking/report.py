@@ -35,7 +35,8 @@ from ..errors import ConfigError
 from ..safe_load import UnreadableFile, load_mapping
 from . import table
 from .evaluation import EvaluationRecord, same_case, scenario_rows
-from .store import check_store, process_alive, tracking_uri, uri_key
+from .provenance import process_alive
+from .store import check_store, tracking_uri, uri_key
 
 log = logging.getLogger(__name__)
 

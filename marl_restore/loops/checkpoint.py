@@ -21,6 +21,7 @@ command-line key that decides the run and differs from it is refused.
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import errno
 import hashlib
@@ -203,9 +204,11 @@ def locate(source: str, uri: str) -> Path:
     if local and (Path(local) / "checkpoints").is_dir():
         return Path(local)
     target = Path(tempfile.mkdtemp(prefix="marl_restore_resume_"))
+    atexit.register(shutil.rmtree, target, ignore_errors=True)  # read at start-up; the run checkpoints anew
     try:
         download_artifacts(run_id=run_id, artifact_path="checkpoints", dst_path=str(target), tracking_uri=uri)
     except (MlflowException, OSError):
+        shutil.rmtree(target, ignore_errors=True)
         raise CheckpointError(f"train.resume: run {run_id}'s checkpoints are neither in {local or 'its run directory'} "
                               f"on this machine nor uploaded to {uri} (tracking.log_checkpoints=true uploads "
                               f"them)") from None

@@ -8,6 +8,8 @@ import pickle
 import random
 import shutil
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -353,3 +355,28 @@ def test_a_resume_on_another_case_or_with_a_changed_key_is_one_error_line(stoppe
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
         (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
         assert line.startswith("error: train.resume: ") and message in line
+
+
+def test_checkpoints_downloaded_for_a_resume_leave_no_folder_behind(tmp_path):
+    """train.resume=runs:/ID of a run whose folder is not on this machine downloads its uploaded
+    checkpoints into a temporary folder, which is gone when the process ends."""
+    code = f"""
+import mlflow, pathlib
+from mlflow.tracking import MlflowClient
+from marl_restore.loops import checkpoint as ckpt
+uri = "sqlite:///{tmp_path}/mlflow.db"
+client = MlflowClient(tracking_uri=uri)
+run = client.create_run(client.create_experiment("ieee13", artifact_location="{tmp_path}/artifacts"))
+folder = pathlib.Path("{tmp_path}/upload/checkpoints/episode_0000001"); folder.mkdir(parents=True)
+(folder / "manifest.json").write_text("{{}}")
+client.log_artifacts(run.info.run_id, "{tmp_path}/upload/checkpoints", "checkpoints")
+local = ckpt.locate("runs:/" + run.info.run_id, uri)
+assert (local / "checkpoints" / "episode_0000001" / "manifest.json").is_file() or (local / "episode_0000001").is_dir()
+print(local)
+"""
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    proc = subprocess.run([sys.executable, "-c", code], env={**os.environ, "TMPDIR": str(scratch)},
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().startswith(str(scratch)) and not list(scratch.glob("marl_restore_resume_*"))

@@ -163,7 +163,8 @@ def cached_optimum(grid: RestorationGrid, cfg: Config) -> dict | None:
 
 
 # Summary keys that come from the solver's run (statistics), not from the grid and the answer's state
-SOLVER_KEYS = ("states_checked", "states_feasible", "rounds", "milp_rounds", "milp_cuts", "milp_cuts_consistent",
+SOLVER_KEYS = ("milp_solver", "milp_nodes", "states_checked", "states_feasible", "rounds", "milp_rounds", "milp_cuts",
+               "milp_cuts_consistent",
                "milp_rows_consistent", "milp_build_seconds", "milp_solve_seconds", "verify_seconds")
 
 

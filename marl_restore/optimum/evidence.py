@@ -15,25 +15,28 @@ from ..grid.powerflow import GridResult
 STATUSES = ("optimal", "bounded", "infeasible")
 NUMBERS = ("optimum_weighted", "optimum_kw", "optimum_rated_kw", "upper_bound_weighted", "seconds")
 TOLERANCE = 1e-6  # relative: the weighted value is a sum of rated kW x weight, exact up to float rounding
+FLOW_TOLERANCE = 1e-4  # relative: what a power flow gives (losses, DER output) within OpenDSS's convergence
 
 
-def _close(a: float, b: float) -> bool:
-    return abs(a - b) <= TOLERANCE * max(1.0, abs(a), abs(b))
+def _close(a: float, b: float, tolerance: float = TOLERANCE) -> bool:
+    return abs(a - b) <= tolerance * max(1.0, abs(a), abs(b))
 
 
-def agrees(written, fresh) -> bool:
-    """A figure of the entry against the fresh solve's: numbers within :data:`TOLERANCE` (an incremental
-    and a fresh solve differ in the last digits), lists and mappings item by item, the rest equal."""
+def agrees(written, fresh, tolerance: float = FLOW_TOLERANCE) -> bool:
+    """A shown figure of the entry against the fresh solve's: numbers within ``tolerance`` (solves started
+    from other previous solutions differ within the power flow's convergence), lists and mappings item by
+    item, the rest equal. The answer's claims (feasible, weighted, rated kW) are :func:`entry_problem`'s."""
     if isinstance(fresh, bool) or fresh is None or isinstance(fresh, str):
         return written == fresh
     if isinstance(fresh, (int, float)):
         return isinstance(written, (int, float)) and not isinstance(written, bool) and math.isfinite(written) \
-            and _close(written, fresh)
+            and _close(written, fresh, tolerance)
     if isinstance(fresh, list):
-        return isinstance(written, list) and len(written) == len(fresh) and all(map(agrees, written, fresh))
+        return isinstance(written, list) and len(written) == len(fresh) and \
+            all(agrees(w, f, tolerance) for w, f in zip(written, fresh))
     if isinstance(fresh, dict):
         return isinstance(written, dict) and written.keys() == fresh.keys() and \
-            all(agrees(written[k], v) for k, v in fresh.items())
+            all(agrees(written[k], v, tolerance) for k, v in fresh.items())
     return written == fresh
 
 

@@ -6,7 +6,7 @@ from marl_restore.config import compose
 from marl_restore.errors import ConfigError
 from marl_restore.tasks.evaluate import evaluate_task
 
-TIMING = ("solution_seconds", "decision_seconds", "optimum_seconds", "optimum_cached")
+TIMING = ("solution_seconds", "decision_seconds", "optimum_seconds", "optimum_cached", "power_flows")
 
 
 @pytest.mark.slow  # two spawned workers import torch and build their grids

@@ -15,7 +15,7 @@ from marl_restore.errors import ConfigError
 from marl_restore.tasks.evaluate import evaluate_task
 from marl_restore.tasks.stop import Stopped
 
-TIMING = {"solution_seconds", "decision_seconds", "optimum_seconds", "optimum_cached"}
+TIMING = {"solution_seconds", "decision_seconds", "optimum_seconds", "optimum_cached", "power_flows"}  # cache-dependent
 COUNT = 4
 
 

@@ -51,6 +51,7 @@ def test_demonstrations_reach_the_teachers_answer_on_their_own_split(setup):
     assert torch.equal(again[env.group_names[0], "action"], episodes[env.group_names[0], "action"])
 
 
+@pytest.mark.slow  # hundreds of updates on demonstrations: about a minute on 2 cores
 def test_margin_loss_teaches_the_teachers_actions(setup):
     cfg, env, episodes = setup
     torch.manual_seed(0)

@@ -213,6 +213,7 @@ def test_parallel_jobs_can_create_one_fresh_store(tmp_path):
     assert sorted(r.info.run_name for r in runs) == ["job0", "job1", "job2"]
 
 
+@pytest.mark.slow  # a real CLI training run that fails: about a minute
 def test_failed_run_ends_failed_and_says_so(tmp_path, marl_cli):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "checkpoints").write_text("not a folder")  # the first checkpoint cannot be written

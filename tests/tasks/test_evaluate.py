@@ -139,6 +139,7 @@ def test_greedy_local_needs_the_local_observation():
     assert result["violations"] == 0 and result["restored_weighted"] > 0
 
 
+@pytest.mark.slow  # four CLI runs: about a minute
 def test_bad_policy_and_scenario_keys_are_one_error_line(tmp_path):
     for args, message in ((["task=evaluate", f"policy={tmp_path / 'nope'}"], "is not a training run directory"),
                           (["task=evaluate"], "policy: give a run directory"),

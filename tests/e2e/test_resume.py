@@ -274,6 +274,12 @@ SCALED = ["+experiment=ieee13_scenarios", "agent.network=mlp", "agent.batched=tr
           "train.updates_per_episode=3", "train.solution_repeats=1", "train.progress=false", "seed=3"]
 
 
+def same(x: torch.Tensor, y: torch.Tensor) -> bool:
+    """Equal, but for float32 rounding: where the local observation carries OpenDSS outputs, the first solve
+    after a resume starts from another previous solution (docs/running.md)."""
+    return x.shape == y.shape and torch.allclose(x, y, rtol=1e-4, atol=1e-7)
+
+
 def same_run(a: Path, b: Path, groups=("mg1", "mg2")) -> None:
     """Two run directories hold the same results.json (timings and MLflow ids aside), the same executed
     weights and the same final checkpoint (target networks, Adam moments, replay buffers)."""
@@ -282,13 +288,13 @@ def same_run(a: Path, b: Path, groups=("mg1", "mg2")) -> None:
     assert {k: v for k, v in ra.items() if k not in skip} == {k: v for k, v in rb.items() if k not in skip}
     for group in groups:
         pa, pb = (torch.load(d / "policy" / f"{group}.pt", weights_only=True) for d in (a, b))
-        assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa), group
+        assert pa.keys() == pb.keys() and all(same(pa[k], pb[k]) for k in pa), group
     sa, sb = (ckpt.load_state(ckpt.find(d)[0])["agents"] for d in (a, b))
     for group in groups:
         for key, value in sa[group]["agent"]["loss"].items():
-            assert torch.equal(value, sb[group]["agent"]["loss"][key]), (group, key)
+            assert same(value, sb[group]["agent"]["loss"][key]), (group, key)
         for k, state in sa[group]["agent"]["optimizer"]["state"].items():
-            assert torch.equal(state["exp_avg_sq"], sb[group]["agent"]["optimizer"]["state"][k]["exp_avg_sq"])
+            assert same(state["exp_avg_sq"], sb[group]["agent"]["optimizer"]["state"][k]["exp_avg_sq"])
         assert sa[group]["agent"]["target_updater"] == sb[group]["agent"]["target_updater"]
 
 

@@ -143,11 +143,3 @@ def island_available(env, group: str) -> float:
     grid, own = env.grid, env.observer.group_ders[group]
     ders = (grid.island_ders(env.observer.result.state, own[0]) or own) if own else own
     return float(grid.der_kw_cap[ders].sum()) / max(float(grid.base_der_kw[own].sum()), 1e-9)
-
-
-def screened(env, choose: Choose | None, on: bool, priority: bool = False) -> Choose | None:
-    """``choose`` behind the screen when ``on`` (``None`` stays ``None``); ``priority``: the screen
-    holds back ordinary load only."""
-    return LocalBudget(env, choose, priority=priority) if on and choose is not None else choose
-
-

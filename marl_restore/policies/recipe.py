@@ -12,7 +12,7 @@ import dataclasses
 from collections.abc import Callable
 
 from ..config import ExecutionConfig, group_defaults
-from .budget import screened
+from .budget import LocalBudget
 from .execution import Choose, execute
 from .greedy import GreedyLocal
 from .phase import phase_screened
@@ -33,7 +33,7 @@ def executor(env, choose: Choose, recipe: ExecutionConfig | None) -> Callable[..
     """``run(fresh=True, seed=0)``: ``choose`` (e.g. a :class:`~marl_restore.policies.LearnedPolicy`) executed
     on ``env``'s active scenario as ``recipe`` says (its unset keys and None: :data:`DEFAULT`'s)."""
     recipe = resolved(recipe or ExecutionConfig(None, None, None))
-    fill = None if recipe.fill == "none" else screened(env, GreedyLocal(env), True, priority=True)
+    fill = None if recipe.fill == "none" else LocalBudget(env, GreedyLocal(env), priority=True)
     policy = phase_screened(env, choose, recipe.phase_screen, bound=fill)  # the closes share the fill's island bound
     fill = phase_screened(env, fill, recipe.phase_screen)
     return lambda fresh=True, seed=0: execute(env, policy, fresh=fresh, seed=seed, fill=fill, turns=recipe.turns)

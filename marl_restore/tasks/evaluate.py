@@ -36,7 +36,7 @@ from ..optimum import ScenarioOptima, fill_optima
 from ..optimum.plan import milp_plan
 from ..policies import (GREEDY_PLANS, GreedyLocal, GreedyLocalClock, LearnedPolicy, execute, execute_plan, greedy_plan,
                         rollout_plan)
-from ..policies.budget import LocalBudget, screened
+from ..policies.budget import LocalBudget
 from ..policies.recipe import executor, resolved
 from ..policies.phase import phase_screened
 from ..policies.load import load_weights
@@ -70,7 +70,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         per_phase = grid.spec.limits.der_rating == "per_phase"
         if source == "greedy_local_clock":  # own measurements: the own-phase screen, the priority completion
             clock = phase_screened(env, GreedyLocalClock(env), per_phase)
-            fill = phase_screened(env, screened(env, GreedyLocal(env), True, priority=True), per_phase)
+            fill = phase_screened(env, LocalBudget(env, GreedyLocal(env), priority=True), per_phase)
         else:  # both behind the island's broadcast budget and reference phasors
             clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
                            for rule in (GreedyLocalClock(env), GreedyLocal(env)))

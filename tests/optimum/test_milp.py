@@ -46,8 +46,10 @@ def better_neighbours(grid: RestorationGrid, state: tuple[int, ...]) -> list[tup
 
 
 def assert_proven_and_locally_best(grid: RestorationGrid, found: dict, proven: bool = True) -> None:
-    """Feasible in a fresh OpenDSS solve, no better single flip or swap, and (``proven``) status optimal
-    with the bound within 1e-4; else at least a valid bound (``bounded`` is an allowed outcome)."""
+    """Feasible in a fresh OpenDSS solve and (``proven``) status optimal with the bound within 1e-4 and
+    no better single flip or swap; else at least a valid bound (``bounded`` is an allowed outcome, and a
+    time-limited answer is not claimed to be locally best: which incumbent the deadline leaves depends
+    on the machine's speed)."""
     best = found["best"]
     check = grid.evaluate_fresh(best.state)
     assert check.feasible and check.violations == ()
@@ -57,7 +59,7 @@ def assert_proven_and_locally_best(grid: RestorationGrid, found: dict, proven: b
     assert best.restored_weighted - 1e-6 <= bound
     if found["status"] == "optimal":
         assert bound <= best.restored_weighted * (1 + 1e-4) + 1e-6
-    assert better_neighbours(grid, best.state) == []
+        assert better_neighbours(grid, best.state) == []
 
 
 def test_milp_on_ieee123_isolated_is_proven_and_locally_best():

@@ -54,6 +54,7 @@ class EnvConfig:
     penalty: float = number(le=0)
     observation: str = choice("paper", "local")
     reward: str = choice("level", "gain")
+    communication: str = choice("none", "island")  # island: messages and bids within an electrical island
 
 
 @dataclass
@@ -291,6 +292,10 @@ class Config:
                     f"env.observation=local (got {self.env.observation})")
         if self.task == "evaluate" and self.execution.given() and self.policy in BASELINE_POLICIES:
             return f"execution: the recipe runs a learned policy, not policy={self.policy}"
+        if learns and self.env.communication == "island":
+            problem = island_problem(self.env, self.execution)
+            if problem:
+                return problem
         if self.optimum.workers > 1 and not self.optimum.cache:
             return "optimum.workers: the worker processes hand their optima over through the cache (optimum.cache=true)"
         if learns and self.agent.network == "breakers" and self.env.observation != "local":
@@ -306,6 +311,19 @@ class Config:
 # MLflow references a user may give (policy=, train.resume=): an id, no path parts (runs:/ID/../.. reaches any folder)
 REFERENCES = {"runs:/": (re.compile(r"[0-9a-f]{32}"), "RUN_ID: 32 hex digits"),
               "models:/": (re.compile(r"m-[0-9a-f]{32}"), "MODEL_ID: m-<32 hex>")}
+
+
+def island_problem(env: EnvConfig, execution: ExecutionConfig) -> str | None:
+    """Why ``env.communication=island`` cannot run with these settings (None: it can). Its execution is the
+    island's bidding, so the turn-taking recipe's keys stay at the joint recipe's values."""
+    if env.observation != "local":
+        return f"env.communication: island messages extend the local observation (env.observation=local, got {env.observation})"
+    if env.single_agent:
+        return "env.communication: island coordinates several agents, not env.single_agent=true"
+    for key, off in (("turns", False), ("fill", "none"), ("phase_screen", False)):
+        if getattr(execution, key) not in (None, off):
+            return f"execution.{key}: {getattr(execution, key)} is not used with env.communication=island (the island's bids decide who acts)"
+    return None
 
 
 def reference_problem(source: str) -> str | None:

@@ -11,3 +11,6 @@ penalty: -1.0            # M: reward of a joint action that breaks a constraint 
 reward: level            # level: the paper's restored share every step | gain: its increase (return = final share)
 observation: paper       # paper: each agent sees its breakers' status | local: also its DERs' available kW and
                          #   output fraction, its breakers' downstream demand, weight and out-of-service flags
+communication: none      # none: each agent acts on its own microgrid's measurements | island: the microgrids
+                         #   energized together share island aggregates and bid; the best bid of each island
+                         #   switches (env.observation=local; docs/communication.md)

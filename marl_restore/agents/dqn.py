@@ -14,6 +14,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
+from ..env.observations import MESSAGES
 from ..config import AgentConfig
 from .networks import make_qnet
 
@@ -141,6 +142,7 @@ def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     for group in env.group_names:
         obs_spec = env.observation_spec[group, "observation"]
         action_spec = env.full_action_spec[group, "action"]
-        layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group])}
+        layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
+                  "messages": MESSAGES if env.observer.communication == "island" else 0}
         agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
     return agents

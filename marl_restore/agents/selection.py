@@ -5,6 +5,11 @@ whether its action is random (uniform over its valid actions) or greedy (its bes
 the joint action is invalid, a random agent drops its current choice (its top Q-value set to -inf, or
 the drawn action removed) and re-selects. An agent left with no choice stays put (a redundant action,
 valid whenever the current state is), so the loop ends. The stored action is the executed one.
+
+With ``islands`` (``env.communication=island``), as execution does (:mod:`marl_restore.policies.island`),
+each electrical island switches once per step: of the island's agents whose choice switches
+something, the one with the highest Q-value of its choice (an exploring one, uniformly, when any
+explores); the others stay. The repair then drops a random switching agent's choice and bids again.
 """
 
 from __future__ import annotations
@@ -28,9 +33,14 @@ class JointEpsilonGreedy(TensorDictModuleBase):
 
     def __init__(self, groups: list[str], stay_action: Callable[[str, torch.Tensor], int],
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
-                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0)):
-        """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it."""
+                 schedule: tuple[float, float, float] = (1.0, 1.0, 0.0),
+                 islands: Callable[[torch.Tensor], list[list[str]]] | None = None,
+                 changes: Callable[[str, int, torch.Tensor], bool] | None = None):
+        """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it;
+        ``islands`` (state -> the groups of each island) and ``changes`` (whether an action switches
+        something): one switching per island and step."""
         super().__init__()
+        self.islands, self.changes = islands, changes
         self.schedule = schedule
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
@@ -47,6 +57,23 @@ class JointEpsilonGreedy(TensorDictModuleBase):
     def _uniform(self, candidates: torch.Tensor) -> int:
         idx = candidates.nonzero().flatten()
         return int(idx[torch.randint(len(idx), (1,), generator=self.generator)])
+
+    def _bids(self, choices: dict[str, int], q: dict, explore: dict[str, bool], state) -> dict[str, int]:
+        """The joint action: every choice, or with ``islands`` each island's winning one (others stay)."""
+        if self.islands is None:
+            return dict(choices)
+        actions = {g: self.stay_action(g, state) for g in self.groups}
+        for island in self.islands(state):
+            bidders = [g for g in island if self.changes(g, choices[g], state)]
+            if not bidders:
+                continue
+            exploring = [g for g in bidders if explore[g]]
+            if exploring:
+                winner = exploring[int(torch.randint(len(exploring), (1,), generator=self.generator))]
+            else:
+                winner = max(bidders, key=lambda g: (float(q[g][choices[g]]), -self.groups.index(g)))
+            actions[winner] = choices[winner]
+        return actions
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if td.batch_dims:
@@ -65,14 +92,19 @@ class JointEpsilonGreedy(TensorDictModuleBase):
                 return self._uniform(candidates[g])
             return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
 
-        actions = {g: pick(g) for g in self.groups}
+        choices = {g: pick(g) for g in self.groups}
+        actions = self._bids(choices, q, explore, state)
         rounds = 0
         while self.is_valid is not None and not self.is_valid(actions, state):
             rounds += 1
-            g = self.groups[int(torch.randint(len(self.groups), (1,), generator=self.generator))]
+            movers = self.groups if self.islands is None else [g for g in self.groups if self.changes(g, actions[g], state)]
+            if not movers:  # everyone stays: the current state, feasible
+                break
+            g = movers[int(torch.randint(len(movers), (1,), generator=self.generator))]
             if candidates[g].any():
-                candidates[g][actions[g]] = False
-            actions[g] = pick(g)
+                candidates[g][choices[g]] = False
+            choices[g] = pick(g)
+            actions = self._bids(choices, q, explore, state)
         for g in self.groups:
             td.set((g, "action"), torch.tensor(actions[g], dtype=torch.int64))
         td.set("repair_rounds", torch.tensor([rounds], dtype=torch.int64))

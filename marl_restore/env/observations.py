@@ -9,6 +9,14 @@ rated phase current (the per-phase limit it must keep). DERs in one island share
 proportion to available kW (droop), so that output fraction is the island's loading: a local
 measurement of the shared budget that needs no communication.
 
+With ``communication: island`` (observation ``local``), the controllers of the microgrids energized
+together in one electrical island (joined through closed breakers) share :data:`MESSAGES` numbers each
+step, appended to each one's observation: the island's spare share of its DERs' available kW
+(available minus output, over available), its grid-forming reference unit's largest phase current over
+its rated phase current, and the share of the feeder's microgrids in the island. Microgrids of
+different islands share nothing; a microgrid in no energized island hears zeros. Execution then lets
+each island agree which agent acts (its bids: :mod:`marl_restore.policies.island`).
+
 Each agent also knows its microgrid's fixed layout (:meth:`Observer.parents`): which of its breakers
 hangs behind which, as an operator knows the one-line diagram of the microgrid he runs.
 """
@@ -22,11 +30,14 @@ from ..grid import GridResult, RestorationGrid
 from .actions import JointActions
 
 KINDS = ("paper", "local")
+COMMUNICATION = ("none", "island")
+MESSAGES = 3  # per agent and step under communication=island: island spare kW share, reference phase loading, agent share
 
 
 class Observer:
-    def __init__(self, grid: RestorationGrid, actions: JointActions, kind: str, group_ders: dict[str, list[int]]):
-        self.grid, self.actions, self.kind = grid, actions, kind
+    def __init__(self, grid: RestorationGrid, actions: JointActions, kind: str, group_ders: dict[str, list[int]],
+                 communication: str = "none"):
+        self.grid, self.actions, self.kind, self.communication = grid, actions, kind, communication
         self.group_ders = group_ders
         self._der_kw = {g: max(float(grid.base_der_kw[d].sum()), 1e-9) for g, d in group_ders.items()}
         self.weight_scale = max(float(grid.base_load_weight.max()), 1.0)  # weights are observed over it
@@ -34,7 +45,9 @@ class Observer:
 
     def size(self, group: str) -> int:
         n = len(self.actions.group_breakers[group])
-        return n if self.kind == "paper" else 4 * n + 3 * len(self.group_ders[group])
+        if self.kind == "paper":
+            return n
+        return 4 * n + 3 * len(self.group_ders[group]) + (MESSAGES if self.communication == "island" else 0)
 
     def parents(self, group: str) -> list[int]:
         """Per own breaker, the local index of the own breaker whose far section it hangs on, or -1."""
@@ -74,5 +87,34 @@ class Observer:
             return status
         d = self.group_ders[group]
         output, phase = self._measure(result)
-        extra = np.concatenate([self._fixed[group], output[d], phase[d]])
-        return torch.cat([status, torch.from_numpy(extra.astype(np.float32))])
+        parts = [self._fixed[group], output[d], phase[d]]
+        if self.communication == "island":
+            parts.append(self.messages(group, tuple(state.tolist()), result))
+        return torch.cat([status, torch.from_numpy(np.concatenate(parts).astype(np.float32))])
+
+    def island_of(self, group: str, state) -> int | None:
+        """The label of the energized island holding the group's DERs in ``state`` (None: in none)."""
+        island_of, members, _ = self.grid._energized_islands(state)
+        labels = {int(island_of[self.grid.der_section[i]]) for i in self.group_ders[group]}
+        return next((k for k in sorted(labels) if k in members), None)
+
+    def islands(self, state) -> list[list[str]]:
+        """The groups energized together, per island (a group in no energized island alone), in group order."""
+        found: dict = {}
+        for group in self.actions.group_names:
+            label = self.island_of(group, state)
+            found.setdefault(("island", label) if label is not None else ("alone", group), []).append(group)
+        return list(found.values())
+
+    def messages(self, group: str, state, result: GridResult) -> np.ndarray:
+        """What the group hears from its island (module docstring): its island's data only."""
+        label = self.island_of(group, state)
+        if label is None:
+            return np.zeros(MESSAGES)
+        _, members, reference = self.grid._energized_islands(state)
+        output, phase = self._measure(result)
+        ders = members[label]
+        available = self.grid.der_kw_cap[ders]
+        spare = float((available - np.asarray(result.der_kw)[ders]).sum() / max(available.sum(), 1e-9))
+        share = sum(self.island_of(g, state) == label for g in self.actions.group_names) / len(self.actions.group_names)
+        return np.array([spare, phase[reference[label]], share])

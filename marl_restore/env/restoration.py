@@ -84,7 +84,9 @@ class RestorationEnv(EnvBase):
             mask is exact; ``budget``: the screen alone, the remaining limits enforced by the joint
             check the repair step makes, ``is_joint_valid``, as in the paper's Algorithm 1);
             ``single_agent`` (one group ``"central"`` controlling every breaker); ``penalty`` (reward M
-            of a joint action that breaks a constraint, which is rolled back).
+            of a joint action that breaks a constraint, which is rolled back); ``communication``
+            (``none``: fully decentralized; ``island``: the island messages of :mod:`.observations` and
+            one switching per island and step, the island's best bid).
         grid_kwargs: keyword arguments for ``RestorationGrid`` when ``grid`` is not a grid object.
         scenario: a :class:`marl_restore.grid.scenario.ScenarioSampler`; each reset draws its next
             scenario (None: the grid's active one, the spec's case unless set otherwise).
@@ -125,7 +127,7 @@ class RestorationEnv(EnvBase):
         der_index = {name: i for i, name in enumerate(g.der_names)}
         group_ders = ({CENTRAL: list(range(len(g.der_names)))} if self.single_agent else
                       {mg.name: [der_index[d] for d in mg.ders] for mg in g.spec.microgrids})
-        self.observer = Observer(g, self.actions, config.observation, group_ders)
+        self.observer = Observer(g, self.actions, config.observation, group_ders, config.communication)
         self._reward_total = g.total_weighted
         self.group_breakers, self.group_names = self.actions.group_breakers, self.actions.group_names
         self.n_actions = self.actions.n_actions

@@ -33,8 +33,11 @@ from ..env import make_env
 def make_selector(env, cfg: Config, seed: int) -> JointEpsilonGreedy:
     tcfg = cfg.train
     repair = env.is_joint_valid if (env.masked and tcfg.repair) else None
+    island = env.config.communication == "island"
     return JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=seed,
-                              schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay))
+                              schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
+                              islands=env.observer.islands if island else None,
+                              changes=env.actions.changes if island else None)
 
 
 STATE = "selector_state"

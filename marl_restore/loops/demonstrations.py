@@ -51,25 +51,40 @@ def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:
     pending[:] = [b for b in pending if not state[b]]
     stay = {g: env.actions.stay(g, state) for g in env.group_names}
     joint = dict(stay)
-    for g, breakers in env.group_breakers.items():
-        mine = next((b for b in pending if b in breakers), None)
-        if mine is not None:
-            joint[g] = 2 * breakers.index(mine)
+    owner = {b: g for g, breakers in env.group_breakers.items() for b in breakers}
+    if env.config.communication == "island":  # one switching per island: its first pending breaker's owner
+        for island in env.observer.islands(state):
+            mine = next((b for b in pending if owner[b] in island), None)
+            if mine is not None:
+                joint[owner[mine]] = 2 * env.group_breakers[owner[mine]].index(mine)
+    else:
+        for g, breakers in env.group_breakers.items():
+            mine = next((b for b in pending if b in breakers), None)
+            if mine is not None:
+                joint[g] = 2 * breakers.index(mine)
     if not pending or env.grid.is_feasible(env.joint_next_state(joint)):
         return joint
-    owner = next(g for g, breakers in env.group_breakers.items() if pending[0] in breakers)
-    alone = {**stay, owner: joint[owner]}
+    first = owner[pending[0]]
+    alone = {**stay, first: 2 * env.group_breakers[first].index(pending[0])}
     if env.grid.is_feasible(env.joint_next_state(alone)):
         return alone
     pending.pop(0)
     return stay
 
 
-def alternatives(env: RestorationEnv, group: str, action: int) -> torch.Tensor:
+def alternatives(env: RestorationEnv, group: str, action: int, joint: dict[str, int]) -> torch.Tensor:
     """The actions the margin loss ranks below the teacher's: every one that does not lead where it
     does, masked-out ones included (execution has no mask: a close that does not fit must score below
-    staying); when the teacher stays, every other redundant action is as good, so none of them counts."""
+    staying); when the teacher stays, every other redundant action is as good, so none of them counts.
+    Under ``env.communication=island`` an agent that stays while another of its island switches was
+    outbid, not told its closes are bad: no margin then."""
     out = torch.ones(env.n_actions[group], dtype=torch.bool)
+    state = env.breaker_state
+    if (env.config.communication == "island" and not env.actions.changes(group, action, state)
+            and any(env.actions.changes(g, a, state) for g, a in joint.items())):
+        out[:] = False
+        out[action] = True
+        return out
     if not env.actions.changes(group, action, env.breaker_state):
         for a in range(len(out)):
             if a != action and not env.actions.changes(group, a, env.breaker_state):
@@ -85,9 +100,10 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     pending = teacher_order(cfg, env.grid)
 
     def teacher(td: TensorDictBase) -> TensorDictBase:
-        for g, a in teacher_actions(env, pending).items():
+        joint = teacher_actions(env, pending)
+        for g, a in joint.items():
             td[g, "action"] = torch.tensor(a)
-            td[g, "demo_alternatives"] = alternatives(env, g, a)
+            td[g, "demo_alternatives"] = alternatives(env, g, a, joint)
         return td
 
     return env.rollout(env.horizon, teacher, auto_reset=False, tensordict=td)

@@ -10,8 +10,12 @@ class LearnedPolicy:
     def __init__(self, agents):
         self.qnets = {a.name: a.qnet for a in agents}
 
+    def values(self, group: str, observation: torch.Tensor) -> torch.Tensor:
+        """The group's Q-values of its observation (its bids under env.communication=island)."""
+        return self.qnets[group](observation)
+
     def __call__(self, group: str, observation: torch.Tensor, banned: set[int]) -> int:
-        q = self.qnets[group](observation)
+        q = self.values(group, observation)
         if banned:
             q = q.clone()
             q[list(banned)] = -torch.inf

@@ -52,21 +52,21 @@ BASELINES = BASELINE_POLICIES
 
 
 def make_policy(cfg: Config, grid: RestorationGrid):
-    """(name, run function, the trained run's id or None, the execution recipe or None): ``run()`` restores
-    the grid's active scenario."""
+    """(name, run function, the trained run's id or None, the execution recipe or None, the trained run's
+    ``env.communication`` or None): ``run()`` restores the grid's active scenario."""
     source = cfg.policy
     if source in GREEDY_PLANS or source == "rollout":
         plan = GREEDY_PLANS.get(source) or functools.partial(rollout_plan, **dataclasses.asdict(cfg.rollout))
         return source, lambda: (lambda p: {**execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]),
-                                           "power_flows": p["power_flows"]})(plan(grid)), None, None
+                                           "power_flows": p["power_flows"]})(plan(grid)), None, None, None
     if source == "milp":
-        return source, lambda: milp_plan(cfg, grid), None, None
+        return source, lambda: milp_plan(cfg, grid), None, None, None
     env_cfg = cfg.env
     if source == "greedy_local":
-        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
-        return source, lambda: execute(env, GreedyLocal(env)), None, None
+        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local", communication="none"))
+        return source, lambda: execute(env, GreedyLocal(env)), None, None, None
     if source in ("greedy_local_clock", "greedy_island_clock"):  # the clock, then a completion; phase screens with per-phase limits
-        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local"))
+        env = RestorationEnv(grid, dataclasses.replace(env_cfg, observation="local", communication="none"))
         per_phase = grid.spec.limits.der_rating == "per_phase"
         if source == "greedy_local_clock":  # own measurements: the own-phase screen, the priority completion
             clock = phase_screened(env, GreedyLocalClock(env), per_phase)
@@ -74,7 +74,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
         else:  # both behind the island's broadcast budget and reference phasors
             clock, fill = (phase_screened(env, LocalBudget(env, rule, island=True), per_phase, island=True)
                            for rule in (GreedyLocalClock(env), GreedyLocal(env)))
-        return source, lambda: execute(env, clock, fill=fill, turns=True), None, None
+        return source, lambda: execute(env, clock, fill=fill, turns=True), None, None, None
     if not source:
         raise ConfigError(f"policy: give a run directory, runs:/RUN_ID, models:/MODEL_ID or one of {list(BASELINES)}")
     with store_calls(cfg.tracking.timeout):
@@ -94,7 +94,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if recipe.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"execution.fill: {recipe.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
-    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe
+    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe, trained.env.communication
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
@@ -106,7 +106,7 @@ def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
 def evaluate_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
-    name, run, trained_run, recipe = make_policy(cfg, grid)
+    name, run, trained_run, recipe, communication = make_policy(cfg, grid)
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
     # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
     optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
@@ -130,7 +130,7 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
-               "execution": None if recipe is None else dataclasses.asdict(recipe),
+               "execution": None if recipe is None else dataclasses.asdict(recipe), "communication": communication,
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
                "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "resume_key": partial.key,
                "resumed_rows": partial.kept, "status": "complete"}

@@ -98,7 +98,7 @@ def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> 
             tags["mlflow.parentRunId"] = trained
     recipe = results.get("execution")
     if recipe:
-        tags["execution"] = label(ExecutionConfig(**recipe))
+        tags["execution"] = label(ExecutionConfig(**recipe), results.get("communication") or "none")
     dataset = scenario_set(cfg, results, feeder)
     with Tracker(cfg, experiment=feeder, run_name=identity.run_name, tags=tags, directory=directory,
                  params=evaluation_params(cfg, identity.reference)) as tracker:

@@ -114,7 +114,7 @@ def policy_identity(client: MlflowClient, cfg: Config, results: dict) -> PolicyI
         identity = PolicyIdentity(name, name, f"baseline: {name}")
     else:
         identity = learned_identity(client, str(results["policy"]), results.get("trained_run_id"))
-    words = recipe_words(execution_recipe(cfg, results))
+    words = ["island"] if results.get("communication") == "island" else recipe_words(execution_recipe(cfg, results))
     if words:
         identity.run_name = " · ".join([identity.run_name, *words])
         identity.label = ", ".join([identity.label, *words])

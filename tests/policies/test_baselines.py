@@ -130,7 +130,7 @@ def test_the_clock_takes_the_larger_of_two_critical_sections_first():
 
     cfg = compose(["feeder=ieee13", "scenario=random", "policy=greedy_local_clock"])
     grid = RestorationGrid.from_config(cfg)
-    _, run, _, _ = make_policy(cfg, grid)
+    _, run, _, _, _ = make_policy(cfg, grid)
     grid.set_scenario(draw_scenario(grid, sampler(cfg, "test", 0), 17))
     result = run()
     first = next(s for s in result["sequence"] if s["executed"])

@@ -25,13 +25,13 @@ def store(tmp_path_factory, marl_cli):
     """greedy from the command line (it creates the store), greedy_multi in this process (one start-up less)."""
     tmp = tmp_path_factory.mktemp("standings")
     args = ["task=evaluate", "feeder=ieee13", "scenario=random", "scenarios.split=test", "scenarios.count=3"]
-    proc = marl_cli(tmp, *args, "policy=greedy", run="run_greedy")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    results = {"greedy": json.loads((tmp / "run_greedy" / "results.json").read_text())}
     with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MARL_RESTORE_CACHE", str(tmp / "cache"))  # one optimum cache of its own, empty at first
+        proc = marl_cli(tmp, *args, "policy=greedy", run="run_greedy")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        results = {"greedy": json.loads((tmp / "run_greedy" / "results.json").read_text())}
         (tmp / "run_greedy_multi").mkdir()
         mp.chdir(tmp / "run_greedy_multi")  # the run folder outside Hydra
-        mp.setenv("MARL_RESTORE_CACHE", str(tmp / "cache"))  # the command line's optimum cache
         results["greedy_multi"] = evaluate_task(compose([*args, "policy=greedy_multi",
                                                          f"tracking.uri=sqlite:///{tmp}/mlflow.db"]))
     return tmp, results

@@ -1,0 +1,116 @@
+"""env.communication: island messages stay inside an electrical island, ``none`` hears nothing, each island
+switches once per step in training's selection and in execution; a few-episode run works under both."""
+
+import json
+
+import pytest
+import torch
+
+from marl_restore.agents import make_agents
+from marl_restore.config import compose
+from marl_restore.env import RestorationEnv
+from marl_restore.env.observations import MESSAGES
+from marl_restore.grid import RestorationGrid
+from marl_restore.loops.collection import make_selector
+from marl_restore.policies.island import execute_island
+from marl_restore.policies.learned import LearnedPolicy
+
+
+@pytest.fixture(scope="module")
+def isolated():
+    """IEEE123 with the ties open: five microgrids, five islands."""
+    return RestorationGrid("ieee123", coupling="isolated")
+
+
+def observations(env, state):
+    result = env.grid.evaluate(state)
+    return {g: env.observer(g, torch.tensor(state), result) for g in env.group_names}
+
+
+def first_close(env, group, state):
+    """A state with the group's first feasible close done."""
+    for b in env.group_breakers[group]:
+        nxt = tuple(1 if i == b else s for i, s in enumerate(state))
+        if env.grid.is_feasible(nxt) and env.grid.evaluate(nxt).restored_kw > env.grid.evaluate(state).restored_kw:
+            return nxt
+    raise AssertionError(f"{group} has no close that adds load")
+
+
+@pytest.mark.parametrize("communication", ["none", "island"])
+def test_an_agent_hears_only_its_own_microgrid_and_island(isolated, communication):
+    env = RestorationEnv(isolated, observation="local", communication=communication)
+    state = isolated.post_outage_state
+    assert len(env.observer.islands(state)) == 5
+    extra = MESSAGES if communication == "island" else 0
+    for g in env.group_names:
+        assert env.observer.size(g) == 4 * len(env.group_breakers[g]) + 3 * len(env.observer.group_ders[g]) + extra
+    before = observations(env, state)
+    after = observations(env, first_close(env, "mg2", state))
+    for g in env.group_names:  # mg2's close changes what mg2 hears and nothing any other microgrid hears
+        assert torch.equal(before[g], after[g]) == (g != "mg2")
+    if communication == "island":
+        assert all(float(before[g][-1]) == pytest.approx(1 / 5) for g in env.group_names)  # alone in its island
+
+
+def test_the_microgrids_of_one_island_hear_the_same_messages():
+    env = RestorationEnv("ieee13", observation="local", communication="island")
+    state = env.grid.post_outage_state
+    assert env.observer.islands(state) == [list(env.group_names)]  # the ties join both microgrids
+    heard = [o[-MESSAGES:] for o in observations(env, state).values()]
+    assert torch.equal(heard[0], heard[1]) and float(heard[0][-1]) == 1.0 and 0 < float(heard[0][0]) <= 1
+
+
+def test_island_selection_switches_once_per_island():
+    cfg = compose(["env.observation=local", "env.communication=island", "train.eps_max=0.3", "train.eps_min=0.3"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    selector = make_selector(env, cfg, seed=1)
+    td = env.reset()
+    for _ in range(8):
+        for g in env.group_names:  # random Q-values: the bids differ every step
+            td[g, "action_value"] = torch.randn(env.n_actions[g])
+        selector(td)
+        state = env.breaker_state
+        moving = [g for g in env.group_names if env.actions.changes(g, int(td[g, "action"]), state)]
+        assert len(moving) <= 1 and env.is_joint_valid(td)  # one island here; the repair keeps it valid
+        td = env.step(td)["next"]
+
+
+def test_island_execution_switches_the_best_bid_and_never_violates():
+    cfg = compose(["env.observation=local", "env.communication=island"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    torch.manual_seed(0)
+    policy = LearnedPolicy(make_agents(env, cfg.agent))
+    bids = {g: torch.rand(env.n_actions[g]) for g in env.group_names}  # fixed values: every close beats every open
+    for q in bids.values():
+        q[1::2] -= 2.0
+    out = execute_island(env, lambda g, obs: bids[g])
+    assert out["violations"] == 0 and out["steps"] == len(out["sequence"]) > 0
+    best = max((float(q[0::2].max()), g) for g, q in bids.items())[1]
+    assert out["sequence"][0]["actions"][best] != "stay"  # the highest bid switches first
+    for step in out["sequence"]:
+        assert sum(a != "stay" for a in step["actions"].values()) == 1
+    assert env.grid.evaluate_fresh(tuple(out["state"])).feasible
+    assert execute_island(env, policy.values)["violations"] == 0  # a learned policy's own values run too
+
+
+@pytest.mark.parametrize("overrides, problem", [
+    (["env.communication=island"], "env.observation=local"),
+    (["env.communication=island", "env.observation=local", "execution=turns"], "execution.turns"),
+])
+def test_island_settings_that_cannot_run_are_one_line(tmp_path, marl_cli, overrides, problem):
+    done = marl_cli(tmp_path, *overrides)
+    assert done.returncode != 0 and problem in done.stderr and done.stderr.count("error:") == 1
+
+
+@pytest.mark.parametrize("communication", [pytest.param("none", marks=pytest.mark.slow), "island"])
+def test_a_few_episodes_train_and_evaluate_under_each_model(tmp_path, marl_cli, communication):
+    trained = marl_cli(tmp_path, "+experiment=ieee13_scenarios", f"env.communication={communication}",
+                       "train.episodes=6", "train.demonstrations=3", "train.eval_every=3",
+                       "train.validation_scenarios=2", "train.solution_repeats=1")
+    assert trained.returncode == 0, trained.stderr
+    done = marl_cli(tmp_path, "task=evaluate", f"policy={tmp_path / 'run'}", "scenario=random",
+                    "scenarios.count=3", run="evaluate")
+    assert done.returncode == 0, done.stderr
+    results = json.loads((tmp_path / "evaluate" / "results.json").read_text())
+    assert results["communication"] == communication and results["violations"] == 0
+    assert results["scenarios"] == 3

@@ -131,6 +131,7 @@ class AgentConfig:
     grad_clip: float = number(gt=0)
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
     network: str = choice("mlp", "breakers")  # agents/networks.py
+    algorithm: str = choice("iql", "vdn", "qmix")  # iql: independent DQNs | vdn, qmix: TorchRL's QMixerLoss (agents/mixing.py)
 
     MAX_WIDTH = 16_384  # a hidden layer's units
     MAX_WEIGHTS = 1 << 26  # units of one hidden layer times the next's (256 MB of float32 weights)
@@ -144,6 +145,8 @@ class AgentConfig:
             return f"buffer_size: {self.buffer_size} is below batch_size {self.batch_size}"
         if self.batched and self.network != "mlp":
             return f"batched: stacks MLP Q-networks only, not network '{self.network}' (set agent.batched=false)"
+        if self.batched and self.algorithm != "iql":
+            return f"batched: stacks independent learners; algorithm={self.algorithm} trains one team loss (set agent.batched=false)"
 
 
 @dataclass
@@ -157,7 +160,7 @@ class TrainConfig:
     repair: bool = MISSING  # the paper's joint-action repair while masked
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
-    teacher: str = choice("greedy", "greedy_multi", "milp")  # who plays them: the look-ahead greedy, its best of three rankings or the per-scenario MILP's answer
+    teacher: str = choice("greedy", "greedy_multi", "rollout", "milp")  # who plays them: the look-ahead greedy, its best of three rankings, the rollout on it (rollout.*) or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
     demo_weight: float = number(ge=0)  # weight of that loss beside the TD losses
     eval_every: int = number(ge=1)
@@ -292,6 +295,13 @@ class Config:
                     f"env.observation=local (got {self.env.observation})")
         if self.task == "evaluate" and self.execution.given() and self.policy in BASELINE_POLICIES:
             return f"execution: the recipe runs a learned policy, not policy={self.policy}"
+        if learns and self.agent.algorithm != "iql":
+            if self.env.single_agent:
+                return f"agent.algorithm: {self.agent.algorithm} mixes several agents' values, not env.single_agent=true"
+            if self.train.refusals:
+                return f"train.refusals: per-agent refusal transitions are independent learners' (agent.algorithm={self.agent.algorithm})"
+            if self.collector.workers > 1 or self.collector.backend != "local":
+                return f"collector: agent.algorithm={self.agent.algorithm} collects in-process (collector.workers=1)"
         if learns and self.env.communication == "island":
             problem = island_problem(self.env, self.execution)
             if problem:

@@ -1,6 +1,6 @@
 """Teacher demonstrations for DQN from demonstrations (Hester et al., AAAI 2018).
 
-A centralized teacher (the look-ahead greedy, its best of three rankings, or the per-scenario MILP's answer) is played as decentralized
+A centralized teacher (the look-ahead greedy, its best of three rankings, the rollout on it, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
 next breaker (a state the teacher itself checked); an agent with nothing left to close stays. The
@@ -14,6 +14,7 @@ is stored per agent is its own observation and its own action, so execution stay
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -23,6 +24,7 @@ from tensordict import TensorDictBase
 from ..config import Config
 from ..env import RestorationEnv, sampler
 from ..policies.greedy import GREEDY_PLANS
+from ..policies.rollout import rollout_plan
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +33,8 @@ def teacher_order(cfg: Config, grid) -> list[int]:
     """The breakers the teacher closes on the grid's active scenario, in its switching order."""
     if cfg.train.teacher in GREEDY_PLANS:
         states = [tuple(s) for s in GREEDY_PLANS[cfg.train.teacher](grid)["sequence"]]
+    elif cfg.train.teacher == "rollout":
+        states = [tuple(s) for s in rollout_plan(grid, **dataclasses.asdict(cfg.rollout))["sequence"]]
     else:
         from ..optimum.plan import milp_plan
 
@@ -93,17 +97,32 @@ def alternatives(env: RestorationEnv, group: str, action: int, joint: dict[str, 
     return out
 
 
+def askable(env: RestorationEnv, group: str) -> torch.Tensor:
+    """The actions the agent could ask for now in execution: those that switch a breaker, never closing one out
+    of service (nor, with ``env.opening`` off, opening one). The team learner's island margin ranks them."""
+    state, grid = env.breaker_state, env.grid
+    out = torch.zeros(env.n_actions[group], dtype=torch.bool)
+    for i, b in enumerate(env.group_breakers[group]):
+        out[2 * i] = not state[b] and b not in grid.forbidden
+        out[2 * i + 1] = bool(state[b]) and env.opening
+    return out
+
+
 def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     """One teacher episode of ``env.horizon`` steps (TorchRL's ``rollout``, as a collector would return
-    it), plus ``(group, "demo_alternatives")``."""
+    it), plus ``(group, "demo_alternatives")``, ``(group, "demo_askable")`` and ``(group, "demo_island")``
+    (the index of the agent's island in the step's state)."""
     td = env.reset()
     pending = teacher_order(cfg, env.grid)
 
     def teacher(td: TensorDictBase) -> TensorDictBase:
         joint = teacher_actions(env, pending)
+        island = {g: k for k, members in enumerate(env.observer.islands(env.breaker_state)) for g in members}
         for g, a in joint.items():
             td[g, "action"] = torch.tensor(a)
             td[g, "demo_alternatives"] = alternatives(env, g, a, joint)
+            td[g, "demo_askable"] = askable(env, g)
+            td[g, "demo_island"] = torch.tensor(island[g])
         return td
 
     return env.rollout(env.horizon, teacher, auto_reset=False, tensordict=td)

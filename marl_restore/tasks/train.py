@@ -33,6 +33,9 @@ def resumed(cfg: Config):
     from ..loops import checkpoint as ckpt
 
     cfg, path, manifest = ckpt.resume_config(cfg)
+    if cfg.agent.algorithm != "iql":
+        raise ConfigError(f"train.resume: the run trained agent.algorithm={cfg.agent.algorithm}, whose team loss "
+                          "checkpoints do not hold; resume continues independent learners (iql) only")
     if cfg.collector.backend != "local":
         raise ConfigError("train.resume: the run collected with collector=ray; resume continues in-process and "
                           "local worker runs only")
@@ -63,6 +66,8 @@ def train_task(cfg: Config) -> dict:
     if teacher is not None:
         for agent in agents:
             agent.demonstrate(teacher, cfg.train.demo_margin, cfg.train.demo_weight)
+        if hasattr(batched, "demonstrate"):  # the team learner's joint teacher transitions
+            batched.demonstrate(teacher, cfg.train.demo_margin, cfg.train.demo_weight)
     pool = collector if isinstance(collector, WorkerCollection) else None
     book = RunBook(cfg, env, agents, selector, optimum, run_dir(), batched, pool)
     if resume is not None:

@@ -330,6 +330,9 @@ def island_problem(env: EnvConfig, execution: ExecutionConfig) -> str | None:
         return f"env.communication: island messages extend the local observation (env.observation=local, got {env.observation})"
     if env.single_agent:
         return "env.communication: island coordinates several agents, not env.single_agent=true"
+    if not env.masked or env.mask_check != "budget":
+        return ("env.communication: the island's bids are screened by its budget, as training's masks must be "
+                f"(env.masked=true, env.mask_check=budget; got masked={env.masked}, mask_check={env.mask_check})")
     for key, off in (("turns", False), ("fill", "none"), ("phase_screen", False)):
         if getattr(execution, key) not in (None, off):
             return f"execution.{key}: {getattr(execution, key)} is not used with env.communication=island (the island's bids decide who acts)"

@@ -11,9 +11,11 @@ measurement of the shared budget that needs no communication.
 
 With ``communication: island`` (observation ``local``), the controllers of the microgrids energized
 together in one electrical island (joined through closed breakers) share :data:`MESSAGES` numbers each
-step, appended to each one's observation: the island's spare share of its DERs' available kW
-(available minus output, over available), its grid-forming reference unit's largest phase current over
-its rated phase current, and the share of the feeder's microgrids in the island. Microgrids of
+step, appended to each one's observation: the island's budget headroom (its DERs' available kW, within
+the DER tolerance, less its energized rated load; over the receiver's own DER kW rating, the unit its
+section demands are observed in, so a close fits the budget when the demand behind it is at most the
+headroom), its grid-forming reference unit's largest phase current over its rated phase current, and
+the share of the feeder's microgrids in the island. Microgrids of
 different islands share nothing; a microgrid in no energized island hears zeros. Execution then lets
 each island agree which agent acts (its bids: :mod:`marl_restore.policies.island`).
 
@@ -31,7 +33,7 @@ from .actions import JointActions
 
 KINDS = ("paper", "local")
 COMMUNICATION = ("none", "island")
-MESSAGES = 3  # per agent and step under communication=island: island spare kW share, reference phase loading, agent share
+MESSAGES = 3  # per agent and step under communication=island: island budget headroom, reference phase loading, agent share
 
 
 class Observer:
@@ -111,10 +113,10 @@ class Observer:
         label = self.island_of(group, state)
         if label is None:
             return np.zeros(MESSAGES)
-        _, members, reference = self.grid._energized_islands(state)
-        output, phase = self._measure(result)
-        ders = members[label]
-        available = self.grid.der_kw_cap[ders]
-        spare = float((available - np.asarray(result.der_kw)[ders]).sum() / max(available.sum(), 1e-9))
-        share = sum(self.island_of(g, state) == label for g in self.actions.group_names) / len(self.actions.group_names)
-        return np.array([spare, phase[reference[label]], share])
+        g = self.grid
+        island_of, members, reference = g._energized_islands(state)
+        _, phase = self._measure(result)
+        load = float(g.load_rated_kw[island_of[g.load_section] == label].sum())
+        headroom = float(g.der_kw_cap[members[label]].sum()) * (1.0 + g.spec.limits.der_tolerance) - load
+        share = sum(self.island_of(h, state) == label for h in self.actions.group_names) / len(self.actions.group_names)
+        return np.array([headroom / self._der_kw[group], phase[reference[label]], share])

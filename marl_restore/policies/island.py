@@ -4,7 +4,9 @@ agents switches (docs/communication.md).
 At each step, per energized island (the microgrids joined through closed breakers; a microgrid in no
 energized island is an island of its own): every agent of the island computes its best action from
 its own observation (which holds the island's messages, :mod:`marl_restore.env.observations`) among
-those it has not been refused, and bids that action's value when the action switches something; the
+those it has not been refused and the island's budget admits (the closes whose demand behind them
+fits the headroom message: the exact budget screen, the mask training ran with), and bids that
+action's value when the action switches something; the
 highest bid switches, after a power-flow check of that island's switching (islands are electrically
 apart, so each is checked on its own). A refused action is banned for its agent until the state
 changes. Messages per step: the island's :data:`~marl_restore.env.observations.MESSAGES` aggregates to
@@ -49,8 +51,10 @@ def execute_island(env, values: Values, fresh: bool = True, seed: int = 0) -> di
     state = grid.post_outage_state
     current = check(state, None)
 
-    def never(g: str, state) -> set[int]:
-        out = {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
+    def never(g: str, state) -> set[int]:  # the own service flags, the opening rule and the island budget
+        fits = grid.flips_within_budget(state)
+        out = {2 * i + int(state[b]) for i, b in enumerate(env.group_breakers[g]) if not fits[b]}
+        out |= {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
         if not env.opening:
             out |= {2 * i + 1 for i, b in enumerate(env.group_breakers[g]) if state[b]}
         return out

@@ -57,11 +57,14 @@ def test_the_microgrids_of_one_island_hear_the_same_messages():
     state = env.grid.post_outage_state
     assert env.observer.islands(state) == [list(env.group_names)]  # the ties join both microgrids
     heard = [o[-MESSAGES:] for o in observations(env, state).values()]
-    assert torch.equal(heard[0], heard[1]) and float(heard[0][-1]) == 1.0 and 0 < float(heard[0][0]) <= 1
+    assert torch.equal(heard[0][1:], heard[1][1:]) and float(heard[0][-1]) == 1.0
+    g = env.grid  # one island headroom in kW, heard by each in its own DER kW rating
+    own = [g.base_der_kw[env.observer.group_ders[k]].sum() for k in env.group_names]
+    assert float(heard[0][0]) * own[0] == pytest.approx(float(heard[1][0]) * own[1], rel=1e-5) and float(heard[0][0]) > 0
 
 
 def test_island_selection_switches_once_per_island():
-    cfg = compose(["env.observation=local", "env.communication=island", "train.eps_max=0.3", "train.eps_min=0.3"])
+    cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "train.eps_max=0.3", "train.eps_min=0.3"])
     env = RestorationEnv("ieee13", cfg.env, seed=0)
     selector = make_selector(env, cfg, seed=1)
     td = env.reset()
@@ -76,7 +79,7 @@ def test_island_selection_switches_once_per_island():
 
 
 def test_island_execution_switches_the_best_bid_and_never_violates():
-    cfg = compose(["env.observation=local", "env.communication=island"])
+    cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget"])
     env = RestorationEnv("ieee13", cfg.env, seed=0)
     torch.manual_seed(0)
     policy = LearnedPolicy(make_agents(env, cfg.agent))
@@ -87,15 +90,26 @@ def test_island_execution_switches_the_best_bid_and_never_violates():
     assert out["violations"] == 0 and out["steps"] == len(out["sequence"]) > 0
     best = max((float(q[0::2].max()), g) for g, q in bids.items())[1]
     assert out["sequence"][0]["actions"][best] != "stay"  # the highest bid switches first
+    state = env.grid.post_outage_state
     for step in out["sequence"]:
         assert sum(a != "stay" for a in step["actions"].values()) == 1
+        names = env.grid.breaker_names
+        asked = tuple(s for s in state)
+        for label in step["actions"].values():
+            if label != "stay":
+                verb, name = label.split(" ", 1)
+                asked = tuple(int(verb == "close") if names[i] == name else s for i, s in enumerate(asked))
+        assert env.grid.within_budget(asked)  # the island budget screens every bid
+        if step["executed"]:
+            state = asked
     assert env.grid.evaluate_fresh(tuple(out["state"])).feasible
     assert execute_island(env, policy.values)["violations"] == 0  # a learned policy's own values run too
 
 
 @pytest.mark.parametrize("overrides, problem", [
     (["env.communication=island"], "env.observation=local"),
-    (["env.communication=island", "env.observation=local", "execution=turns"], "execution.turns"),
+    (["env.communication=island", "env.observation=local", "env.mask_check=budget", "execution=turns"], "execution.turns"),
+    (["env.communication=island", "env.observation=local"], "env.mask_check=budget"),
 ])
 def test_island_settings_that_cannot_run_are_one_line(tmp_path, marl_cli, overrides, problem):
     done = marl_cli(tmp_path, *overrides)

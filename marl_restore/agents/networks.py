@@ -41,7 +41,7 @@ class BreakerQNet(torch.nn.Module):
         super().__init__()
         n = self.n = len(parents)
         self.n_ders, self.messages, self.shared = n_ders, messages, score is not None
-
+        self.register_buffer("scale", torch.tensor([scale]))
         subtree = torch.zeros(n, n)  # subtree[i, j] = 1: breaker j is i or hangs behind i
         parent = torch.zeros(n, n)  # parent[i, p] = 1: breaker i hangs on p's far section
         for j in range(n):
@@ -54,7 +54,7 @@ class BreakerQNet(torch.nn.Module):
         self.register_buffer("subtree", subtree)
         self.register_buffer("parent", parent)
         self.register_buffer("edge", (parent.sum(-1) == 0).float())
-        self.register_buffer("index", torch.eye(n) if score is None else torch.full((n, 1), float(scale)))
+        self.register_buffer("index", torch.eye(n) if score is None else self.scale.reshape(1, 1).expand(n, 1))
         self.score = score if score is not None else MLP(
             in_features=8 + CONTEXT + messages + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
 

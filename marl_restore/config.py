@@ -130,7 +130,7 @@ class AgentConfig:
     tau: float = number(gt=0, le=1)
     grad_clip: float = number(gt=0)
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
-    network: str = choice("mlp", "breakers", "shared")  # agents/networks.py
+    network: str = choice("mlp", "breakers")  # agents/networks.py
     algorithm: str = choice("iql", "vdn", "qmix")  # iql: independent DQNs | vdn, qmix: TorchRL's QMixerLoss (agents/mixing.py)
 
     MAX_WIDTH = 16_384  # a hidden layer's units
@@ -308,10 +308,8 @@ class Config:
                 return problem
         if self.optimum.workers > 1 and not self.optimum.cache:
             return "optimum.workers: the worker processes hand their optima over through the cache (optimum.cache=true)"
-        if learns and self.agent.network != "mlp" and self.env.observation != "local":
-            return f"agent.network: {self.agent.network} reads the local observation, which needs env.observation=local"
-        if learns and self.agent.network == "shared" and self.agent.algorithm == "iql":
-            return "agent.network: shared is one scorer for every agent, trained by one team loss (agent.algorithm=vdn or qmix)"
+        if learns and self.agent.network == "breakers" and self.env.observation != "local":
+            return "agent.network: breakers reads the local observation, which needs env.observation=local"
         if learns and self.agent.network != "mlp" and (self.collector.workers > 1 or self.collector.backend != "local"):
             return f"collector: worker collectors ship MLP weights only, not agent.network={self.agent.network}"
         for key, value in (("policy", self.policy), ("train.resume", self.train.resume)):

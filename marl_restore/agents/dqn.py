@@ -16,7 +16,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ..env.observations import MESSAGES
 from ..config import AgentConfig
-from .networks import make_qnet, shared_scorer
+from .networks import make_qnet
 
 
 def large_margin(q: torch.Tensor, action: torch.Tensor, alternatives: torch.Tensor, margin: float) -> torch.Tensor:
@@ -139,14 +139,10 @@ class DQNAgent:
 
 def make_agents(env, cfg: AgentConfig) -> list[DQNAgent]:
     agents = []
-    messages = MESSAGES if env.observer.communication == "island" else 0
-    score = shared_scorer(cfg.hidden, messages) if cfg.network == "shared" else None
-    total = max(float(env.grid.base_der_kw.sum()), 1e-9)
     for group in env.group_names:
         obs_spec = env.observation_spec[group, "observation"]
         action_spec = env.full_action_spec[group, "action"]
         layout = {"parents": env.observer.parents(group), "n_ders": len(env.observer.group_ders[group]),
-                  "messages": messages, "score": score,
-                  "scale": float(env.grid.base_der_kw[env.observer.group_ders[group]].sum()) / total}
+                  "messages": MESSAGES if env.observer.communication == "island" else 0}
         agents.append(DQNAgent(group, obs_spec.shape[-1], env.n_actions[group], action_spec, cfg, layout))
     return agents

@@ -13,11 +13,6 @@ its breakers: its DERs' mean available fraction, mean and largest output fractio
 share of its rating (available times unused), and their mean and largest phase loading (phase
 current over the per-phase limit); under ``env.communication=island`` also its island's messages. Outputs in the env's order [close b0, open b0, ...],
 then the no-op's value (from the per-agent features) when the env has one.
-
-``shared``: the same per-breaker features scored by one MLP that every agent's network holds (parameter
-sharing: values comparable across agents, so an island's bids mean the same thing), without the
-breaker one-hot and with the agent's DER kW over the feeder's (the unit of its demand features).
-Trained by one team loss (``agent.algorithm`` vdn or qmix).
 """
 
 from __future__ import annotations
@@ -27,21 +22,17 @@ from torchrl.modules import MLP
 
 from ..errors import ConfigError
 
-NETWORKS = ("mlp", "breakers", "shared")
+NETWORKS = ("mlp", "breakers")
 CONTEXT = 6  # per-agent features (BreakerQNet.context)
 
 
 class BreakerQNet(torch.nn.Module):
     """Per-breaker Q-values of one agent from its ``local`` observation and its microgrid's layout."""
 
-    def __init__(self, parents: list[int], n_ders: int, hidden: list[int], messages: int = 0,
-                 score: torch.nn.Module | None = None, scale: float = 1.0):
-        """``score``: a scorer shared with other agents (``shared``: no breaker index; ``scale``, the agent's
-        DER kW over the feeder's, tells it the unit of the agent's demands), else one of its own."""
+    def __init__(self, parents: list[int], n_ders: int, hidden: list[int], messages: int = 0):
         super().__init__()
         n = self.n = len(parents)
-        self.n_ders, self.messages, self.shared = n_ders, messages, score is not None
-        self.register_buffer("scale", torch.tensor([scale]))
+        self.n_ders, self.messages = n_ders, messages
         subtree = torch.zeros(n, n)  # subtree[i, j] = 1: breaker j is i or hangs behind i
         parent = torch.zeros(n, n)  # parent[i, p] = 1: breaker i hangs on p's far section
         for j in range(n):
@@ -54,9 +45,8 @@ class BreakerQNet(torch.nn.Module):
         self.register_buffer("subtree", subtree)
         self.register_buffer("parent", parent)
         self.register_buffer("edge", (parent.sum(-1) == 0).float())
-        self.register_buffer("index", torch.eye(n) if score is None else self.scale.reshape(1, 1).expand(n, 1))
-        self.score = score if score is not None else MLP(
-            in_features=8 + CONTEXT + messages + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
+        self.register_buffer("index", torch.eye(n))
+        self.score = MLP(in_features=8 + CONTEXT + messages + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
 
     def context(self, obs: torch.Tensor) -> torch.Tensor:
         """[..., CONTEXT + messages]: the agent's DERs' mean available, mean and largest output, spare share,
@@ -80,22 +70,15 @@ class BreakerQNet(torch.nn.Module):
             status @ self.parent.T + self.edge.expand_as(status)], -1)
         context = self.context(obs)
         shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, context.shape[-1])
-        index = self.index.expand(*obs.shape[:-1], *self.index.shape)  # breaker one-hot, or the shared scorer's scale
+        index = self.index.expand(*obs.shape[:-1], n, n)
         return self.score(torch.cat([per_breaker, shared, index], -1)).flatten(-2)
 
 
-def shared_scorer(hidden: list[int], messages: int) -> torch.nn.Module:
-    """``shared``: the one per-breaker scorer every agent's network holds."""
-    return MLP(in_features=8 + CONTEXT + messages + 1, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
-
-
 def make_qnet(network: str, n_obs: int, n_actions: int, hidden: list[int], layout: dict | None = None) -> torch.nn.Module:
-    """The agent's Q-network; ``layout`` (``breakers``, ``shared``): its breakers' ``parents``, ``n_ders``,
-    ``messages``, and for ``shared`` the ``score`` module and the agent's ``scale``."""
+    """The agent's Q-network; ``layout`` (``breakers``): its breakers' ``parents`` and ``n_ders``."""
     if network == "mlp":
         return MLP(in_features=n_obs, out_features=n_actions, num_cells=list(hidden), activation_class=torch.nn.ReLU)
-    net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout.get("messages", 0),
-                      layout.get("score"), layout.get("scale", 1.0))
+    net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout.get("messages", 0))
     if 4 * net.n + 3 * net.n_ders + net.messages != n_obs or 2 * net.n != n_actions:
         raise ConfigError(f"agent.network: breakers needs env.observation=local ({n_obs} inputs, {n_actions} actions)")
     return net

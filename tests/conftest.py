@@ -101,7 +101,7 @@ def pinned_run(tmp_path_factory, marl_cli) -> Path:
                         "seed=5")
 
 
-SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "train.episodes=12", "train.solution_repeats=1",
+SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "train.episodes=12", "train.solution_repeats=1",
                  "train.demonstrations=5", "train.eval_every=3", "train.validation_scenarios=3")
 
 

@@ -30,8 +30,7 @@ log = logging.getLogger(__name__)
 
 
 def teacher_order(cfg: Config, grid) -> list[int]:
-    """The breakers the teacher closes on the grid's active scenario, in its switching order (under
-    ``env.communication=island``: :func:`energizing_first`)."""
+    """The breakers the teacher closes on the grid's active scenario, in its switching order."""
     if cfg.train.teacher in GREEDY_PLANS:
         states = [tuple(s) for s in GREEDY_PLANS[cfg.train.teacher](grid)["sequence"]]
     elif cfg.train.teacher == "rollout":
@@ -44,20 +43,7 @@ def teacher_order(cfg: Config, grid) -> list[int]:
     for state in states:
         order += [b for b, (a, c) in enumerate(zip(previous, state)) if c and not a]
         previous = state
-    return energizing_first(grid, order) if cfg.env.communication == "island" else order
-
-
-def energizing_first(grid, order: list[int]) -> list[int]:
-    """The same closes, each next one the teacher's earliest that energizes a section (one end live): a
-    move's path nearest first, so every close adds load and is checked, as a bidding agent asks them."""
-    state, left, out = list(grid.post_outage_state), list(order), []
-    while left:
-        live = grid.energized_sections(tuple(state))
-        b = next((b for b in left if sum(end in live for end in grid.breaker_sections[b]) == 1), left[0])
-        left.remove(b)
-        out.append(b)
-        state[b] = 1
-    return out
+    return order
 
 
 def teacher_actions(env: RestorationEnv, pending: list[int]) -> dict[str, int]:

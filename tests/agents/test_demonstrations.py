@@ -18,7 +18,7 @@ from marl_restore.policies.greedy import greedy_plan
 
 @pytest.fixture(scope="module")
 def setup(shared_grid):
-    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=6", "agent.network=mlp", "train.teacher=greedy"])
+    cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "train.demonstrations=6", "agent.network=mlp", "train.teacher=greedy"])
     env = make_env(cfg, shared_grid("ieee13"))
     return cfg, env, demonstrations(env, cfg)
 
@@ -85,7 +85,7 @@ def test_batched_demonstration_losses_equal_the_per_agent_ones(setup):
 def test_the_multi_ranking_teacher_is_followed_to_its_own_answer(shared_grid):
     from marl_restore.policies import greedy_multi_plan
 
-    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=3", "agent.network=mlp",
+    cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "train.demonstrations=3", "agent.network=mlp",
                    "train.teacher=greedy_multi"])
     env = make_env(cfg, shared_grid("ieee13"))
     reach_the_teachers_answers(cfg, env, demonstrations(env, cfg), greedy_multi_plan)

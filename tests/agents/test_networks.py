@@ -42,7 +42,7 @@ def test_a_breaker_is_scored_from_its_own_features_its_subtree_and_the_agents_de
 
 
 def test_agents_with_breaker_networks_learn_through_dqn_loss():
-    cfg = compose(["+experiment=ieee13_scenarios", "agent.network=breakers", "agent.batched=false"])
+    cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "agent.network=breakers", "agent.batched=false"])
     env = RestorationEnv("ieee13", cfg.env)
     agents = make_agents(env, cfg.agent)
     rollout = env.rollout(env.horizon)
@@ -64,5 +64,5 @@ def test_agents_with_breaker_networks_learn_through_dqn_loss():
 ])
 def test_a_breaker_network_without_what_it_needs_is_one_config_error(overrides, message):
     with pytest.raises(ConfigError, match=message):
-        cfg = compose(["+experiment=ieee13_scenarios", *overrides])
+        cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", *overrides])
         make_agents(RestorationEnv("ieee13", cfg.env), cfg.agent)

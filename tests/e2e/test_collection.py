@@ -43,7 +43,7 @@ def collect(cfg, episodes: int, workers: bool) -> list:
     return out
 
 
-OVERRIDES = ["+experiment=ieee13_scenarios", "collector.overlap=false", "agent.network=mlp", "train.warmup_frames=10",
+OVERRIDES = ["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "collector.overlap=false", "agent.network=mlp", "train.warmup_frames=10",
              "train.eps_decay=1.0", "train.updates_per_episode=3", "train.eps_max=0.5", "train.demonstrations=3"]  # greedy steps too: the weight sync counts
 
 

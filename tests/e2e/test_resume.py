@@ -269,7 +269,7 @@ def test_sigkill_while_checkpointing_always_leaves_a_usable_checkpoint(tmp_path,
         assert {a["buffer"]["_storage"]["_len"] for a in state["agents"].values()} == {manifest["episode"] * 10}
 
 
-SCALED = ["+experiment=ieee13_scenarios", "agent.network=mlp", "agent.batched=true", "train.episodes=12",
+SCALED = ["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "agent.network=mlp", "agent.batched=true", "train.episodes=12",
           "train.demonstrations=4", "train.eval_every=4", "train.validation_scenarios=2", "train.warmup_frames=10",
           "train.updates_per_episode=3", "train.solution_repeats=1", "train.progress=false", "seed=3"]
 

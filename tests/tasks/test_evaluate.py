@@ -26,7 +26,7 @@ def cli(tmp_path, *args):
 
 
 # conftest's scenarios_run: ieee13_scenarios, 12 episodes, a check every 3 on 3 validation scenarios
-SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "train.episodes=12", "train.solution_repeats=1",
+SCENARIOS_RUN = ("+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "train.episodes=12", "train.solution_repeats=1",
                  "train.demonstrations=5", "train.eval_every=3", "train.validation_scenarios=3")
 
 
@@ -290,7 +290,7 @@ def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(trained, t
     assert histories["joint"]["train/return"] == histories["turns"]["train/return"]
     assert histories["joint"]["check/policy_share"] != histories["turns"]["check/policy_share"]
     monkeypatch.chdir(tmp_path)
-    overrides = ["+experiment=ieee13_scenarios", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
+    overrides = ["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "task=evaluate", f"policy={tmp_path / 'turns' / 'run'}",
                  "scenarios.split=val", "scenarios.count=3"]
     cfg = compose(overrides)
     out = evaluate_task(cfg)

@@ -34,7 +34,7 @@ def store(tmp_path_factory):
     """A store with one training run and a real greedy evaluation of two IEEE13 test scenarios."""
     folder = tmp_path_factory.mktemp("store")
     uri = f"sqlite:///{folder}/mlflow.db"
-    train_cfg = compose(["+experiment=ieee13_scenarios", f"tracking.uri={uri}"])
+    train_cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", f"tracking.uri={uri}"])
     trained = training_run(train_cfg, folder / "train")
     cwd = os.getcwd()
     os.chdir(folder)
@@ -129,7 +129,7 @@ def test_ui_links_open_the_training_runs_and_compare_a_scenario_set(store, tmp_p
 
 def test_two_training_runs_of_one_name_and_seed_are_told_apart(store, tmp_path):
     """(Last: the store then holds two namesakes.)"""
-    cfg = compose(["+experiment=ieee13_scenarios", f"tracking.uri={store['uri']}"])
+    cfg = compose(["+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", f"tracking.uri={store['uri']}"])
     other = training_run(cfg, tmp_path / "again")
     out = learned_evaluation({**store, "trained": other}, tmp_path / "eval")
     assert out["run_name"] == f"ieee13_scenarios s0 #{other[:6]}"

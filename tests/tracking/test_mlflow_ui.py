@@ -25,7 +25,7 @@ def store(tmp_path_factory, marl_cli):
     from marl_restore.tasks.evaluate import evaluate_task
 
     folder = tmp_path_factory.mktemp("ui")
-    proc = marl_cli(folder, "+experiment=ieee13_scenarios", "train.episodes=12", "train.eval_every=6",
+    proc = marl_cli(folder, "+experiment=ieee13_scenarios", "env.communication=none", "agent.algorithm=iql", "train.refusals=true", "train.episodes=12", "train.eval_every=6",
                     "train.validation_scenarios=2", "train.solution_repeats=1", "train.demonstrations=5", run="train")
     assert proc.returncode == 0, proc.stderr[-3000:]
     uri, evaluations = f"sqlite:///{folder}/mlflow.db", {}

@@ -37,7 +37,8 @@ def set_label(run: EvaluationRecord) -> str:
 
 def policy_label(client, run: EvaluationRecord, names: dict[str, str]) -> str:
     """A baseline by name; a learned policy by its training run's experiment name and seed (the run id
-    or ``policy=`` when the store does not hold the training run), and its execution recipe."""
+    (the evaluation run's name of it and the run id when the store does not hold the training run, or
+    ``policy=``), and its execution recipe."""
     if not run.learned:
         return run.policy
     trained = run.tags.get("trained_run_id")
@@ -47,8 +48,9 @@ def policy_label(client, run: EvaluationRecord, names: dict[str, str]) -> str:
         try:
             info = client.get_run(trained)
             names[trained] = f"{info.info.run_name} seed {info.data.tags.get('seed', '?')}"
-        except MlflowException:
-            names[trained] = f"run {trained[:8]}"
+        except MlflowException:  # the training run is in another store: the evaluation's own name of it
+            name = run.tags.get("mlflow.runName", "").split(" · ")[0]
+            names[trained] = f"{name} (run {trained[:8]})" if name else f"run {trained[:8]}"
     recipe = f", execution={run.tags['execution']}" if run.tags.get("execution") else ""
     return f"learned {names[trained] if trained else run.policy}{recipe}"
 

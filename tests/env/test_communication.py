@@ -116,7 +116,8 @@ def test_island_settings_that_cannot_run_are_one_line(tmp_path, marl_cli, overri
     assert done.returncode != 0 and problem in done.stderr and done.stderr.count("error:") == 1
 
 
-@pytest.mark.parametrize("communication", [pytest.param("none", marks=pytest.mark.slow), "island"])
+@pytest.mark.slow
+@pytest.mark.parametrize("communication", ["none", "island"])
 def test_a_few_episodes_train_and_evaluate_under_each_model(tmp_path, marl_cli, communication):
     trained = marl_cli(tmp_path, "+experiment=ieee13_scenarios", f"env.communication={communication}",
                        "train.episodes=6", "train.demonstrations=3", "train.eval_every=3",

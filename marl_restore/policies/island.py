@@ -51,15 +51,16 @@ def execute_island(env, values: Values, fresh: bool = True, seed: int = 0) -> di
     state = grid.post_outage_state
     current = check(state, None)
 
-    def never(g: str, state) -> set[int]:  # the own service flags, the opening rule and the island budget
-        fits = grid.flips_within_budget(state)
-        out = {2 * i + int(state[b]) for i, b in enumerate(env.group_breakers[g]) if not fits[b]}
-        out |= {2 * i for i, b in enumerate(env.group_breakers[g]) if b in grid.forbidden}
-        if not env.opening:
-            out |= {2 * i + 1 for i, b in enumerate(env.group_breakers[g]) if state[b]}
+    def never(state) -> dict[str, set[int]]:  # per agent: own service flags, the opening rule, the island budget
+        fits, out = grid.flips_within_budget(state), {}
+        for g, breakers in env.group_breakers.items():
+            out[g] = {2 * i + int(state[b]) for i, b in enumerate(breakers) if not fits[b]}
+            out[g] |= {2 * i for i, b in enumerate(breakers) if b in grid.forbidden}
+            if not env.opening:
+                out[g] |= {2 * i + 1 for i, b in enumerate(breakers) if state[b]}
         return out
 
-    banned = {g: never(g, state) for g in env.group_names}
+    banned = never(state)
     sequence, rejected, decide, asks = [], 0, 0.0, 0
     limit = env.horizon * len(env.group_names)
     start = time.perf_counter()
@@ -80,7 +81,7 @@ def execute_island(env, values: Values, fresh: bool = True, seed: int = 0) -> di
             result = check(nxt, current)
             if result.feasible:
                 state, current = nxt, result
-                banned = {g: never(g, state) for g in env.group_names}
+                banned = never(state)
             else:
                 rejected += 1
                 banned[winner].add(bids[winner][1])

@@ -131,7 +131,7 @@ class AgentConfig:
     grad_clip: float = number(gt=0)
     batched: bool = MISSING  # all agents' networks in one stacked, padded forward / loss / Adam step
     network: str = choice("mlp", "breakers")  # agents/networks.py
-    algorithm: str = choice("iql", "vdn", "qmix")  # iql: independent DQNs | vdn, qmix: TorchRL's QMixerLoss (agents/mixing.py)
+    algorithm: str = choice("iql", "vdn")  # iql: independent DQNs | vdn: TorchRL's QMixerLoss with VDNMixer (agents/mixing.py)
 
     MAX_WIDTH = 16_384  # a hidden layer's units
     MAX_WEIGHTS = 1 << 26  # units of one hidden layer times the next's (256 MB of float32 weights)

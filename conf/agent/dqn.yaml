@@ -16,4 +16,4 @@ batched: false         # true: every agent's Q-network and target trained in one
 network: mlp           # mlp: one MLP over the observation (the paper) | breakers: one small MLP shared by the
                        #   agent's breakers scores each from its own features (env.observation=local; agents/networks.py)
 algorithm: iql         # iql: independent DQNs (the paper) | vdn: the agents' values summed into the team's (TorchRL
-                       #   QMixerLoss + VDNMixer) | qmix: a monotonic mixer on the breaker state (QMixer); agents/mixing.py
+                       #   QMixerLoss + VDNMixer; agents/mixing.py)

@@ -1,7 +1,6 @@
-"""Centralized training with decentralized execution by value decomposition (``agent.algorithm``): TorchRL's
-``QMixerLoss`` over the agents' own Q-networks with ``VDNMixer`` (``vdn``: the team's value is the sum
-of the agents' chosen values) or ``QMixer`` (``qmix``: a monotonic mixing network conditioned on the
-global state, here the feeder's breaker state, seen in training only).
+"""Centralized training with decentralized execution by value decomposition (``agent.algorithm=vdn``):
+TorchRL's ``QMixerLoss`` with ``VDNMixer`` over the agents' own Q-networks (the team's value is the sum
+of the agents' chosen values).
 
 Each agent keeps its :class:`~marl_restore.agents.dqn.DQNAgent`: its Q-network is the one the
 decentralized policy executes and the one this learner trains (the stacked network below holds the
@@ -21,14 +20,12 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.modules import QMixer, QValueModule, VDNMixer
+from torchrl.modules import QValueModule, VDNMixer
 from torchrl.objectives import HardUpdate, SoftUpdate
 from torchrl.objectives.multiagent import QMixerLoss
 
 from ..config import AgentConfig
 
-ALGORITHMS = ("iql", "vdn", "qmix")  # iql: the paper's independent DQNs (agents/dqn.py, batched.py)
-MIXING_EMBED = 32  # qmix: the mixing network's width
 
 
 class StackedQ(torch.nn.Module):
@@ -45,7 +42,7 @@ class StackedQ(torch.nn.Module):
 
 
 class MixingLearner:
-    """``agent.algorithm`` vdn or qmix over ``agents`` (their Q-networks trained in place)."""
+    """``agent.algorithm=vdn`` over ``agents`` (their Q-networks trained in place)."""
 
     def __init__(self, agents, env, cfg: AgentConfig):
         self.agents, self.cfg, self.names = agents, cfg, [a.name for a in agents]
@@ -58,14 +55,8 @@ class MixingLearner:
             QValueModule(action_space="categorical", action_value_key=("agents", "action_value"),
                          action_mask_key=("agents", "action_mask"),
                          out_keys=[("agents", "action"), ("agents", "action_value"), ("agents", "chosen_action_value")]))
-        n = len(agents)
-        if cfg.algorithm == "vdn":
-            mixer = TensorDictModule(VDNMixer(n_agents=n, device="cpu"),
-                                     in_keys=[("agents", "chosen_action_value")], out_keys=["chosen_action_value"])
-        else:
-            state = env.observation_spec["breaker_state"].shape
-            mixer = TensorDictModule(QMixer(state_shape=state, mixing_embed_dim=MIXING_EMBED, n_agents=n, device="cpu"),
-                                     in_keys=[("agents", "chosen_action_value"), "state"], out_keys=["chosen_action_value"])
+        mixer = TensorDictModule(VDNMixer(n_agents=len(agents), device="cpu"),
+                                 in_keys=[("agents", "chosen_action_value")], out_keys=["chosen_action_value"])
         self.loss = QMixerLoss(local, mixer, delay_value=True, loss_function=cfg.loss_function, action_space="categorical")
         self.loss.set_keys(reward="reward", done="done", terminated="terminated")
         self.loss.make_value_estimator(gamma=cfg.gamma)
@@ -93,9 +84,8 @@ class MixingLearner:
             now["demo_askable"] = torch.stack([F.pad(batch[g, "demo_askable"], (0, self.max_actions - a), value=False)
                                                for g, a in zip(self.names, self.n_actions)], 1)
         return TensorDict({
-            "agents": now, "state": batch["breaker_state"].float(),
-            "next": TensorDict({"agents": nxt, "state": batch["next", "breaker_state"].float(),
-                                "reward": batch["next", "reward"], "done": batch["next", "done"],
+            "agents": now,
+            "next": TensorDict({"agents": nxt, "reward": batch["next", "reward"], "done": batch["next", "done"],
                                 "terminated": batch["next", "terminated"]}, [steps]),
         }, [steps])
 

@@ -30,7 +30,7 @@ def make_learner(env, cfg: Config, episodes: int | None = None, workers: dict | 
     """Agents, the epsilon-greedy selector (the paper's repair when masked), the collection policy and
     a collector of one episode per batch, ``episodes`` of them (default ``train.episodes``); with
     ``agent.batched`` the agents' networks stacked (:class:`BatchedDQN`, also the policy's forward),
-    else None; with ``agent.algorithm`` vdn or qmix the team learner (:class:`MixingLearner`) in its place.
+    else None; with ``agent.algorithm=vdn`` the team learner (:class:`MixingLearner`) in its place.
     ``workers``: a resumed run's worker state (:class:`WorkerCollection`)."""
     tcfg = cfg.train
     agents = make_agents(env, cfg.agent)

@@ -1,4 +1,4 @@
-"""The team learners (agent.algorithm vdn, qmix: TorchRL's QMixerLoss over the agents' own Q-networks): they
+"""The team learner (agent.algorithm=vdn: TorchRL's QMixerLoss over the agents' own Q-networks): it
 train the networks the decentralized policy executes, VDN's team value is the sum of the agents', the
 island margin ranks the teacher's close above every rival close of its island, bad combinations are one line."""
 
@@ -20,9 +20,8 @@ def learner_of(*overrides):
     return cfg, env, make_learner(env, cfg, 2)
 
 
-@pytest.mark.parametrize("algorithm", ["vdn", "qmix"])
-def test_the_team_loss_trains_the_agents_own_networks(algorithm):
-    cfg, env, (agents, _, collector, learner) = learner_of(f"agent.algorithm={algorithm}")
+def test_the_team_loss_trains_the_agents_own_networks():
+    cfg, env, (agents, _, collector, learner) = learner_of("agent.algorithm=vdn")
     before = [[p.detach().clone() for p in a.qnet.parameters()] for a in agents]
     for batch in collector:
         losses = learn_from(batch, agents, cfg.train, env.penalty, learner)
@@ -73,7 +72,7 @@ def test_island_margin_is_zero_only_when_the_teachers_close_outbids_every_rival(
 @pytest.mark.parametrize("overrides, problem", [
     (["agent.algorithm=vdn", "agent.batched=true"], "agent.batched"),
     (["agent.algorithm=vdn", "train.refusals=true"], "train.refusals"),
-    (["agent.algorithm=qmix", "env.single_agent=true"], "agent.algorithm"),
+    (["agent.algorithm=vdn", "env.single_agent=true"], "agent.algorithm"),
 ])
 def test_team_learner_settings_that_cannot_run_are_one_line(tmp_path, marl_cli, overrides, problem):
     done = marl_cli(tmp_path, "+experiment=ieee13_scenarios", *overrides)

@@ -3,7 +3,9 @@
 A centralized teacher (the look-ahead greedy, its best of three rankings, the rollout on it, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
-next breaker (a state the teacher itself checked); an agent with nothing left to close stays. The
+next breaker (a state the teacher itself checked); an agent with nothing left to close stays. Under
+``env.communication=island`` each island switches once per step, as its bids do: the owner of the
+teacher's next breaker in that island. The
 episodes are stepped in the env, so their rewards, observations and masks are the env's own. Each
 agent keeps its part in a demonstration buffer of its own; its updates add a TD loss and a
 large-margin loss on a sample of it (:meth:`marl_restore.agents.dqn.DQNAgent.update`).

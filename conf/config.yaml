@@ -34,7 +34,7 @@ train:
                        #   disjoint from train, val and test) kept in each agent's own demonstration buffer; every
                        #   update adds a TD loss and a large-margin loss on a sample of them (0: none)
   teacher: greedy_multi   # greedy: the centralized look-ahead greedy | greedy_multi: its best of three rankings |
-                          #   rollout: the rollout on it (rollout.*) | milp: the per-scenario MILP's answer (slower)
+                          #   milp: the per-scenario MILP's answer (optimal or bounded, slower)
   demo_margin: 0.05    # the teacher's action must score this much above every other (rewards are fractions of the total)
   demo_weight: 1.0
   eval_every: 5        # greedy decentralized check of the policy (cached power flows), episodes

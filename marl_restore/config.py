@@ -160,7 +160,7 @@ class TrainConfig:
     repair: bool = MISSING  # the paper's joint-action repair while masked
     refusals: bool = MISSING  # also learn that masked-out actions are refused (execution has no mask)
     demonstrations: int = number(ge=0)  # teacher episodes in every agent's demonstration buffer (loops/demonstrations.py)
-    teacher: str = choice("greedy", "greedy_multi", "rollout", "milp")  # who plays them: the look-ahead greedy, its best of three rankings, the rollout on it (rollout.*) or the per-scenario MILP's answer
+    teacher: str = choice("greedy", "greedy_multi", "milp")  # who plays them: the look-ahead greedy, its best of three rankings or the per-scenario MILP's answer
     demo_margin: float = number(ge=0)  # large-margin loss: the teacher's action above every other by this much
     demo_weight: float = number(ge=0)  # weight of that loss beside the TD losses
     eval_every: int = number(ge=1)

@@ -1,6 +1,6 @@
 """Teacher demonstrations for DQN from demonstrations (Hester et al., AAAI 2018).
 
-A centralized teacher (the look-ahead greedy, its best of three rankings, the rollout on it, or the per-scenario MILP's answer) is played as decentralized
+A centralized teacher (the look-ahead greedy, its best of three rankings, or the per-scenario MILP's answer) is played as decentralized
 joint actions on its own scenarios: at each step every agent closes its next breaker in the teacher's
 switching order, all at once when that joint action is feasible, else only the owner of the teacher's
 next breaker (a state the teacher itself checked); an agent with nothing left to close stays. Under
@@ -16,7 +16,6 @@ is stored per agent is its own observation and its own action, so execution stay
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 
@@ -26,7 +25,6 @@ from tensordict import TensorDictBase
 from ..config import Config
 from ..env import RestorationEnv, sampler
 from ..policies.greedy import GREEDY_PLANS
-from ..policies.rollout import rollout_plan
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +33,6 @@ def teacher_order(cfg: Config, grid) -> list[int]:
     """The breakers the teacher closes on the grid's active scenario, in its switching order."""
     if cfg.train.teacher in GREEDY_PLANS:
         states = [tuple(s) for s in GREEDY_PLANS[cfg.train.teacher](grid)["sequence"]]
-    elif cfg.train.teacher == "rollout":
-        states = [tuple(s) for s in rollout_plan(grid, **dataclasses.asdict(cfg.rollout))["sequence"]]
     else:
         from ..optimum.plan import milp_plan
 

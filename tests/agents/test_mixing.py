@@ -42,7 +42,7 @@ def test_vdn_team_value_is_the_sum_of_the_agents_chosen_values():
 
 
 def test_island_margin_is_zero_only_when_the_teachers_close_outbids_every_rival():
-    cfg, env, (agents, _, _, learner) = learner_of("agent.algorithm=vdn", "train.demonstrations=3", "train.teacher=rollout")
+    cfg, env, (agents, _, _, learner) = learner_of("agent.algorithm=vdn", "train.demonstrations=3")
     teacher = demonstrations(env, cfg)
     for agent in agents:
         agent.demonstrate(teacher, cfg.train.demo_margin, cfg.train.demo_weight)

@@ -78,7 +78,8 @@ def test_each_row_is_what_its_evaluation_run_logged(store):
         assert rows[policy][7] == f"`{r['mlflow_run_id'][:8]}`"
     assert rows["optimum"][:3] == ["3", "0.00", "0.00"] and rows["optimum"][5] == f"{statuses['optimal']} / 0"
     fresh = [s["optimum_seconds"] for r in results.values() for s in r["per_scenario"] if not s["optimum_cached"]]
-    assert len(fresh) == 3 and rows["optimum"][6] == f"{statistics.fmean(fresh):.3f}"  # greedy_multi read the cache
+    # greedy_multi read the cache; the table's mean is of the runs' logged (rounded) seconds
+    assert len(fresh) == 3 and float(rows["optimum"][6]) == pytest.approx(statistics.fmean(fresh), abs=1.5e-3)
     # no training run in the store: Table I is missing, not an error
     report = (tmp / "report" / "report.md").read_text()
     assert "missing (`ieee13_masked`)" in report and len(out["missing"]) == 4

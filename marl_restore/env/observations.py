@@ -32,7 +32,6 @@ from ..grid import GridResult, RestorationGrid
 from .actions import JointActions
 
 KINDS = ("paper", "local")
-COMMUNICATION = ("none", "island")
 MESSAGES = 3  # per agent and step under communication=island: island budget headroom, reference phase loading, agent share
 
 
@@ -113,10 +112,21 @@ class Observer:
         label = self.island_of(group, state)
         if label is None:
             return np.zeros(MESSAGES)
-        g = self.grid
-        island_of, members, reference = g._energized_islands(state)
-        _, phase = self._measure(result)
-        load = float(g.load_rated_kw[island_of[g.load_section] == label].sum())
-        headroom = float(g.der_kw_cap[members[label]].sum()) * (1.0 + g.spec.limits.der_tolerance) - load
-        share = sum(self.island_of(h, state) == label for h in self.actions.group_names) / len(self.actions.group_names)
-        return np.array([headroom / self._der_kw[group], phase[reference[label]], share])
+        headroom, loading, share = self._island_aggregates(state, result)[label]
+        return np.array([headroom / self._der_kw[group], loading, share])
+
+    def _island_aggregates(self, state, result: GridResult) -> dict:
+        """Per energized island of ``state``: headroom kW, reference phase loading, agent share; once per
+        state, as every member hears the same."""
+        if getattr(self, "_heard", (None,))[0] is not result:
+            g = self.grid
+            island_of, members, reference = g._energized_islands(state)
+            _, phase = self._measure(result)
+            labels = [self.island_of(h, state) for h in self.actions.group_names]
+            out = {}
+            for label in members:
+                load = float(g.load_rated_kw[island_of[g.load_section] == label].sum())
+                headroom = float(g.der_kw_cap[members[label]].sum()) * (1.0 + g.spec.limits.der_tolerance) - load
+                out[label] = (headroom, phase[reference[label]], labels.count(label) / len(labels))
+            self._heard = (result, out)
+        return self._heard[1]

@@ -39,6 +39,7 @@ def _train(marl_cli, tmp_path, tag, *overrides):
     return json.loads((tmp_path / tag / "results.json").read_text())
 
 
+@pytest.mark.slow  # a second training
 def test_training_is_the_same_without_any_cache(tmp_path, pinned_run, marl_cli):
     cached = json.loads((pinned_run / "results.json").read_text())
     uncached = _train(marl_cli, tmp_path, "uncached", "feeder.cache_size=0")

@@ -347,7 +347,8 @@ def test_sigkill_of_a_two_worker_run_then_resume_is_bit_for_bit(tmp_path, marl_c
                                          "train.log_every=1"], random.Random().randint(3, 11))
 
 
-def test_a_resume_on_another_case_or_with_a_changed_key_is_one_error_line(stopped, tmp_path, marl_cli):
+def test_a_resume_on_another_case_or_with_a_changed_key_is_refused(stopped, tmp_path):
+    """In-process (the command line's one error line for a refused resume: the corrupt-checkpoint test)."""
     tmp, _ = stopped
     folder = tmp_path / "run"
     shutil.copytree(tmp / "stopped_copy", folder)
@@ -357,10 +358,9 @@ def test_a_resume_on_another_case_or_with_a_changed_key_is_one_error_line(stoppe
     for args, message in (([f"train.resume={folder}"], "was trained on another case"),
                           ([f"train.resume={tmp / 'stopped_copy'}", "agent.batch_size=7"],
                            "agent.batch_size=7 differs from the checkpoint's agent.batch_size=64")):
-        proc = marl_cli(tmp_path, *args, run="resumed")
-        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-        (line,) = [x for x in proc.stderr.splitlines() if x.startswith("error:")]
-        assert line.startswith("error: train.resume: ") and message in line
+        with pytest.raises(ConfigError) as refused:
+            train_in(tmp_path / "resumed", f"sqlite:///{tmp_path}/mlflow.db", *args)
+        assert str(refused.value).startswith("train.resume: ") and message in str(refused.value)
 
 
 def test_checkpoints_downloaded_for_a_resume_leave_no_folder_behind(tmp_path):

@@ -173,11 +173,12 @@ def test_a_policy_sees_each_scenario_it_is_run_on(tmp_path):
     assert results == fresh
 
 
-def test_the_cli_evaluates_a_run_directory(trained, tmp_path):
-    proc = cli(tmp_path, "task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=2")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert out["policy_kind"] == "learned" and out["scenarios"] == 2 and (tmp_path / "run" / "scenarios.csv").is_file()
+def test_an_evaluation_into_another_store_is_tagged_not_nested(trained, tmp_path, monkeypatch):
+    """In-process into a store without the training run (the command line: the nested test below)."""
+    monkeypatch.chdir(tmp_path)
+    out = evaluate_task(compose(["task=evaluate", "scenario=random", f"policy={trained}", "scenarios.count=2",
+                                 f"tracking.uri=sqlite:///{tmp_path}/mlflow.db"]))
+    assert out["policy_kind"] == "learned" and out["scenarios"] == 2 and (tmp_path / "scenarios.csv").is_file()
     _, run = evaluation_run(f"sqlite:///{tmp_path}/mlflow.db", out)  # a store without the training run: tag, no nesting
     assert run.data.tags["trained_run_id"] == out["trained_run_id"] and "mlflow.parentRunId" not in run.data.tags
 

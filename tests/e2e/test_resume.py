@@ -217,6 +217,18 @@ def test_resuming_a_complete_run_is_refused(stopped):
         train_in(tmp / "again", f"sqlite:///{tmp}/full.db", f"train.resume=runs:/{full_id}")
 
 
+def test_a_corrupt_checkpoint_is_refused_naming_its_checksum(stopped, tmp_path):
+    """In-process (its command-line form, one line and exit 2: the slow test below)."""
+    tmp, _ = stopped
+    folder = tmp_path / "run"
+    shutil.copytree(tmp / "stopped_copy", folder)
+    for path in ckpt.checkpoints(folder / "checkpoints"):
+        (path / "state.pt").write_bytes(b"garbage")
+    with pytest.raises(ConfigError, match=r"^train.resume: no usable checkpoint in .*does not match its checksum"):
+        train_in(tmp_path / "resumed", f"sqlite:///{tmp_path}/mlflow.db", f"train.resume={folder}")
+
+
+@pytest.mark.slow  # a process start; the message itself: the test above
 def test_a_corrupt_checkpoint_on_the_command_line_is_one_line_exit_2(stopped, tmp_path, marl_cli):
     tmp, _ = stopped
     folder = tmp_path / "run"
@@ -348,7 +360,7 @@ def test_sigkill_of_a_two_worker_run_then_resume_is_bit_for_bit(tmp_path, marl_c
 
 
 def test_a_resume_on_another_case_or_with_a_changed_key_is_refused(stopped, tmp_path):
-    """In-process (the command line's one error line for a refused resume: the corrupt-checkpoint test)."""
+    """In-process (a refused resume on the command line: the corrupt-checkpoint tests)."""
     tmp, _ = stopped
     folder = tmp_path / "run"
     shutil.copytree(tmp / "stopped_copy", folder)

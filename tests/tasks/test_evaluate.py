@@ -268,6 +268,7 @@ def test_keep_best_ranks_the_checks_by_train_best_by(trained, tmp_path):
     assert other["selected_episode"] == max(seen, key=lambda e: (-seen[e][1], seen[e][0], e))
 
 
+@pytest.mark.slow  # a second training, by the command line
 def test_training_checks_run_the_recipe_task_evaluate_runs_by_default(trained, tmp_path, monkeypatch):
     """execution=turns changes what the checks measure, not the training; the run records the recipe, and
     task=evaluate of the run, with no flags, executes it so: on the checks' own validation scenarios it

@@ -53,7 +53,7 @@ BASELINES = BASELINE_POLICIES
 
 def make_policy(cfg: Config, grid: RestorationGrid):
     """(name, run function, the trained run's id or None, the execution recipe or None, the trained run's
-    ``env.communication`` or None): ``run()`` restores the grid's active scenario."""
+    ``env`` settings or None): ``run()`` restores the grid's active scenario."""
     source = cfg.policy
     if source in GREEDY_PLANS or source == "rollout":
         plan = GREEDY_PLANS.get(source) or functools.partial(rollout_plan, **dataclasses.asdict(cfg.rollout))
@@ -94,7 +94,7 @@ def make_policy(cfg: Config, grid: RestorationGrid):
     if recipe.fill != "none" and env.observer.kind != "local":
         raise ConfigError(f"execution.fill: {recipe.fill} reads the local observation; {source} was trained with "
                           f"env.observation={trained.env.observation}")
-    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe, trained.env.communication
+    return "learned", executor(env, LearnedPolicy(agents), recipe), run_id, recipe, trained.env
 
 
 def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
@@ -106,7 +106,7 @@ def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
 def evaluate_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
-    name, run, trained_run, recipe, communication = make_policy(cfg, grid)
+    name, run, trained_run, recipe, trained_env = make_policy(cfg, grid)
     draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
     # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
     optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
@@ -130,7 +130,9 @@ def evaluate_task(cfg: Config) -> dict:
              f"{summary['within_1pct']:.0%} within 1 %, {summary['violations']} violations, "
              f"{summary['rejected']} rejected ({summary['rejected_share']:.1%} of steps)")
     results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
-               "execution": None if recipe is None else dataclasses.asdict(recipe), "communication": communication,
+               "execution": None if recipe is None else dataclasses.asdict(recipe),
+               "communication": None if trained_env is None else trained_env.communication,
+               "env": None if trained_env is None else dataclasses.asdict(trained_env),  # what the learned policy ran on
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
                "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "resume_key": partial.key,
                "resumed_rows": partial.kept, "status": "complete"}

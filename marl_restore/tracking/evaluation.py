@@ -37,9 +37,13 @@ EVALUATION_KEYS = tuple(k for k in sections("evaluate") if k not in ("task", "ex
 DATASET_CONTEXT = "evaluation"
 
 
-def evaluation_params(cfg: Config, policy: str | None = None) -> dict[str, str]:
-    """The config keys an evaluation depends on, flattened; ``policy`` as given (a reference, not a path)."""
+def evaluation_params(cfg: Config, policy: str | None = None, results: dict | None = None) -> dict[str, str]:
+    """The config keys an evaluation depends on, flattened; ``policy`` as given (a reference, not a path). A
+    learned policy's ``env.*`` and ``execution.*`` are what it ran with (results.json's ``env``, its training
+    run's, and ``execution``, the resolved recipe), not the command's defaults."""
     data = {k: v for k, v in dataclasses.asdict(cfg).items() if k in EVALUATION_KEYS}
+    ran = {k: (results or {}).get(k) for k in ("env", "execution")}
+    data |= {k: v for k, v in ran.items() if k in data and v}
     return flat_params(data | ({"policy": policy} if policy is not None else {}))
 
 
@@ -101,7 +105,7 @@ def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> 
         tags["execution"] = label(ExecutionConfig(**recipe), results.get("communication") or "none")
     dataset = scenario_set(cfg, results, feeder)
     with Tracker(cfg, experiment=feeder, run_name=identity.run_name, tags=tags, directory=directory,
-                 params=evaluation_params(cfg, identity.reference)) as tracker:
+                 params=evaluation_params(cfg, identity.reference, results)) as tracker:
         tracker.log_inputs([dataset], [LoggedModelInput(identity.model_id)] if identity.model_id else [])
         tracker.log({f"evaluate/{k}": results[k] for k in METRICS}, step=0)
         tracker.log(percent(results), step=0, model_id=identity.model_id, dataset=dataset)  # the model's page lists them

@@ -207,6 +207,9 @@ def test_an_evaluation_is_an_mlflow_run_nested_under_its_training_run(trained, t
     assert run.data.metrics["evaluate/mean_gap"] == pytest.approx(out["mean_gap"])
     assert run.data.metrics["evaluate/scenarios"] == 2 and run.data.params["policy"] == f"runs:/{training}"
     assert run.info.run_name == "ieee13_scenarios s0" and 0 < run.info.end_time - run.info.start_time < 600_000
+    trained_params = client.get_run(training).data.params  # the env and recipe the policy ran with, not the command's
+    assert {k: v for k, v in run.data.params.items() if k.startswith(("env.", "execution."))} == {
+        k: v for k, v in trained_params.items() if k.startswith(("env.", "execution."))}
     started = int((trained / ".hydra" / "config.yaml").stat().st_mtime * 1000)  # the training job's start, set-up included
     assert client.get_run(training).info.start_time == started
     model = client.get_run(training).outputs.model_outputs[0].model_id  # the model's page lists the evaluation

@@ -3,6 +3,7 @@ percent, the scenario set as a dataset input, a learned policy's results on its 
 Real sqlite stores in tmp_path, a real greedy evaluation on IEEE13 (real OpenDSS)."""
 
 import csv
+import dataclasses
 import os
 import time
 
@@ -86,6 +87,21 @@ def test_a_learned_evaluation_is_named_by_its_training_run_and_recipe_and_linked
     greedy_set = client.get_run(store["greedy"]["mlflow_run_id"]).inputs.dataset_inputs[0].dataset
     assert linked["mean_gap_pct"].dataset_digest == greedy_set.digest  # the same scenarios, the same set
     assert run.inputs.dataset_inputs[0].dataset.digest == greedy_set.digest
+
+
+def test_a_learned_evaluation_records_the_env_and_recipe_it_ran_with_not_the_commands(store, tmp_path):
+    """The command's env defaults (paper observation, no communication) are not what a learned policy ran on."""
+    ran_env = dataclasses.asdict(compose(["+experiment=ieee13_scenarios"]).env)  # local, island, budget screen
+    recipe = {"turns": True, "fill": "greedy_local_priority", "phase_screen": False}
+    out = learned_evaluation(store, tmp_path / "ran", env=ran_env, execution=recipe)
+    client = MlflowClient(tracking_uri=store["uri"])
+    params = client.get_run(out["mlflow_run_id"]).data.params
+    assert {k: v for k, v in params.items() if k.startswith("env.")} == {f"env.{k}": str(v) for k, v in ran_env.items()}
+    assert (params["env.observation"], params["env.communication"], params["env.mask_check"]) == ("local", "island", "budget")
+    assert {k: v for k, v in params.items() if k.startswith("execution.")} == {
+        "execution.turns": "True", "execution.fill": "greedy_local_priority", "execution.phase_screen": "False"}
+    baseline = client.get_run(store["greedy"]["mlflow_run_id"]).data.params  # a baseline: the command's own
+    assert baseline["env.observation"] == "paper" and baseline["execution.turns"] == "None"
 
 
 def test_an_evaluation_run_spans_its_job(store, tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import hydra
@@ -14,6 +15,7 @@ from omegaconf import DictConfig
 from . import conf as _schema  # noqa: F401  registers the schema conf/config.yaml names (a sweep's snapshot too)
 from .errors import UserError
 
+RUN_DIR_ROOM = 64 << 10  # bytes written (and dropped) before Hydra: room for its .hydra files and the job log
 HYDRA_FLAGS = ("-m", "--multirun", "--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--shell-completion",
                "-sc", "--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--version", "--resolve")
 
@@ -50,6 +52,12 @@ def check_run_dir(args: list[str]) -> None:
         fail(f"hydra.run.dir: cannot write {target} ({existing} is not a folder)")
     if not os.access(existing, os.W_OK | os.X_OK):
         fail(f"hydra.run.dir: cannot write {target} ({existing} is read-only)")
+    try:  # a full disk (or quota, or file size limit): Hydra's own first write would fail with a traceback
+        with tempfile.TemporaryFile(dir=existing) as probe:  # unnamed on Linux: nothing left behind
+            probe.write(bytes(RUN_DIR_ROOM))
+            probe.flush()
+    except OSError as exc:
+        fail(f"hydra.run.dir: cannot write {target} ({exc.strerror or exc})")
 
 
 def main() -> None:

@@ -311,8 +311,8 @@ class RunBook:
             {"checkpoint_episode": self.checkpoint_episode} if self.last_checkpoint is not None else {}))
         try:
             write_results(self.results, self.out)
-        except OutputError as problem:
-            log.error("%s", problem)
+        except OutputError as problem:  # the disk is full: the run's own error (``exc``) is the one error line
+            log.warning("%s", problem)
             return
         tracker.artifact(self.out / "results.json")
         if self.cfg.tracking.log_checkpoints and self.last_checkpoint is not None:

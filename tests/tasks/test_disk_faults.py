@@ -4,8 +4,11 @@ cannot be made gave a traceback from inside Hydra. Now: one error line, nothing 
 writes: /dev/full (ENOSPC) and RLIMIT_FSIZE (EFBIG) as the full disk."""
 
 import contextlib
+import logging
 import resource
 import signal
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -62,3 +65,57 @@ def test_cli_run_directory_that_cannot_be_made_is_one_error_line(tmp_path, marl_
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert proc.stderr.strip().splitlines() == [f"error: hydra.run.dir: cannot write {tmp_path}/afile/run "
                                                 f"({tmp_path}/afile is not a folder)"]
+
+
+def test_cli_job_log_on_a_full_disk_is_one_warning_not_logging_tracebacks(tmp_path, marl_cli):
+    """A full disk fails the job log's writes too: Python's logging printed '--- Logging error ---' and a
+    traceback for every record. Now one warning naming the log; the run's own files and exit as ever."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "__main__.log").symlink_to("/dev/full")
+    proc = marl_cli(tmp_path, "task=optimum", "feeder=ieee13")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr and "Logging error" not in proc.stderr, \
+        proc.stderr[-2000:]
+    (line,) = proc.stderr.splitlines()
+    assert line == f"warning: cannot write the job log {run / '__main__.log'} (No space left on device)"
+    assert (run / "results.json").is_file()
+
+
+def _file_size_limit(size: int):
+    def limit():  # in the child: writes beyond ``size`` bytes fail (EFBIG), as on a full disk
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+    return limit
+
+
+def test_cli_run_directory_on_a_full_disk_is_one_error_line_before_hydra(tmp_path):
+    """No room for Hydra's own files: a traceback from inside Hydra and a 0-byte .hydra/config.yaml were left."""
+    cmd = [sys.executable, "-m", "marl_restore", "task=optimum", "feeder=ieee13", f"hydra.run.dir={tmp_path}/run",
+           f"tracking.uri=sqlite:///{tmp_path}/mlflow.db"]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          preexec_fn=_file_size_limit(1024))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.splitlines() == [f"error: hydra.run.dir: cannot write {tmp_path}/run (File too large)"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_failure_that_cannot_be_recorded_is_a_warning_beside_the_one_error(tmp_path, caplog):
+    """A full disk fails the checkpoint, then the failed run's results.json: the second was a second
+    ``error:`` line before the run's own one."""
+    from types import SimpleNamespace
+
+    from marl_restore.config import compose
+    from marl_restore.loops.bookkeeping import RunBook
+    from marl_restore.tracking import Tracker
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.json.tmp").symlink_to("/dev/full")
+    cfg = compose([f"tracking.uri=sqlite:///{tmp_path}/mlflow.db"])
+    tracker = Tracker(cfg, "ieee13", "full", {}, directory=out)
+    book = SimpleNamespace(results={"task": "train"}, violations_train=0, last_checkpoint=None, out=out, cfg=cfg)
+    caplog.set_level(logging.INFO, logger="marl_restore")
+    RunBook.fail(book, OutputError(f"cannot write {out}/checkpoints/episode_0000010 (disk full?)"), tracker)
+    tracker.end("FAILED")
+    assert [r.levelno for r in caplog.records if r.levelno >= logging.WARNING] == [logging.WARNING]
+    assert "cannot write" in caplog.records[-1].getMessage() and not (out / "results.json").exists()

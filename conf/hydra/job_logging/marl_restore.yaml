@@ -12,7 +12,7 @@ handlers:
     formatter: console
     stream: ext://sys.stdout
   file:
-    class: logging.FileHandler
+    class: marl_restore.logs.JobLogHandler   # a logging.FileHandler; disk full: one warning
     formatter: file
     filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
 root:

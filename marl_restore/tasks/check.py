@@ -16,7 +16,7 @@ from pathlib import Path
 from ..config import Config
 from ..errors import ConfigError
 from ..grid import RestorationGrid
-from ..safe_load import UnreadableFile, load_json
+from ..safe_load import MAX_BYTES, UnreadableFile, load_json
 
 log = logging.getLogger(__name__)
 
@@ -27,36 +27,46 @@ def read_plan(path: str | None, breakers: list[str]) -> list[tuple[int, ...]]:
     """The plan's states as 0/1 tuples; a ConfigError naming the file and the entry otherwise."""
     if not path:
         raise ConfigError("plan: give a JSON file of breaker states, e.g. plan=plan.json")
+    return parse_states(load_user_json(path, "plan"), breakers, str(Path(path)))
+
+
+def load_user_json(path: str, key: str, max_bytes: int = MAX_BYTES):
+    """The JSON file a user gave as config ``key``; a ConfigError naming it when it cannot be read."""
     file = Path(path)
     try:
-        data = load_json(file)
+        return load_json(file, max_bytes)
     except OSError as exc:
-        raise ConfigError(f"plan: cannot read {file} ({exc.strerror or exc})") from None
+        raise ConfigError(f"{key}: cannot read {file} ({exc.strerror or exc})") from None
     except UnreadableFile as exc:
-        raise ConfigError(f"plan: {exc}") from None
-    if not isinstance(data, list) or not data:
-        raise ConfigError(f"{file}: expected a non-empty list of breaker states")
+        raise ConfigError(f"{key}: {exc}") from None
+
+
+def parse_states(data, breakers: list[str], where: str, empty: bool = False) -> list[tuple[int, ...]]:
+    """A plan's states (``data``: a list of 0/1 lists or of closed breaker names) as 0/1 tuples, at most
+    ``MAX_PLAN_STATES``; ``empty``: an empty list is a plan too. A ConfigError led by ``where`` otherwise."""
+    if not isinstance(data, list) or not (data or empty):
+        raise ConfigError(f"{where}: expected a {'' if empty else 'non-empty '}list of breaker states")
     if len(data) > MAX_PLAN_STATES:
-        raise ConfigError(f"{file}: {len(data)} states; a plan holds at most {MAX_PLAN_STATES} (split it)")
+        raise ConfigError(f"{where}: {len(data)} states; a plan holds at most {MAX_PLAN_STATES} (split it)")
     index = {b: i for i, b in enumerate(breakers)}
     states = []
     for k, entry in enumerate(data):
-        where = f"{file}: state [{k}]"
+        at = f"{where}: state [{k}]"
         if not isinstance(entry, list):
-            raise ConfigError(f"{where}: expected a list of 0/1 or of closed breaker names, got {type(entry).__name__}")
+            raise ConfigError(f"{at}: expected a list of 0/1 or of closed breaker names, got {type(entry).__name__}")
         if all(isinstance(x, str) for x in entry):
             unknown = [x for x in entry if x.lower() not in index]
             if unknown:
-                raise ConfigError(f"{where}: unknown breaker '{unknown[0]}' (the case has {len(breakers)}, "
+                raise ConfigError(f"{at}: unknown breaker '{unknown[0]}' (the case has {len(breakers)}, "
                                   f"e.g. {', '.join(breakers[:3])})")
             closed = {index[x.lower()] for x in entry}
             states.append(tuple(int(i in closed) for i in range(len(breakers))))
         elif all(x in (0, 1) and not isinstance(x, float) for x in entry):
             if len(entry) != len(breakers):
-                raise ConfigError(f"{where}: {len(entry)} entries, the case has {len(breakers)} breakers")
+                raise ConfigError(f"{at}: {len(entry)} entries, the case has {len(breakers)} breakers")
             states.append(tuple(int(x) for x in entry))
         else:
-            raise ConfigError(f"{where}: mixes names and numbers, or holds a value other than 0/1")
+            raise ConfigError(f"{at}: mixes names and numbers, or holds a value other than 0/1")
     return states
 
 

@@ -13,7 +13,7 @@ defaults:
   - execution: default  # how a policy is run (training's checks, task=evaluate): default | joint | turns
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
-task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders | ui_links
+task: train          # train | evaluate | optimum | check | freeze | benchmark | report | feeder_map | fetch_feeders | ui_links
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, rollout, greedy_local,
@@ -59,7 +59,7 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   lever_repeats: 3     # batched against per-agent updates, 1 against 2 worker processes: runs each (median, spread)
   optimum_scenarios: 10  # random test-split scenarios: per-scenario optimum, fresh cold MILP against the reused, warm-started one
 
-scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
+scenarios:           # the held-out set task=evaluate runs on and task=freeze writes (disjoint from training's by construction)
   split: test
   count: 100
   seed: 0

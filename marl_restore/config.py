@@ -104,7 +104,7 @@ class RolloutConfig:
 
 @dataclass
 class ScenariosConfig:
-    """A held-out scenario set (task=evaluate): scenario ``i`` of ``split`` from ``seed``."""
+    """A held-out scenario set (task=evaluate, task=freeze): scenario ``i`` of ``split`` from ``seed``."""
 
     split: str = choice("test", "train", "val")
     count: int = number(ge=1, le=100_000)
@@ -273,8 +273,8 @@ class Config:
     feeder: FeederConfig = section("*")
     feeders: FeedersConfig = section("*")
     env: EnvConfig = section("train", "evaluate", "benchmark")
-    scenario: ScenarioConfig = section("train", "evaluate", "benchmark")
-    scenarios: ScenariosConfig = section("evaluate")
+    scenario: ScenarioConfig = section("train", "evaluate", "benchmark", "freeze")
+    scenarios: ScenariosConfig = section("evaluate", "freeze")
     evaluate: EvaluateConfig = section("evaluate")
     rollout: RolloutConfig = section("evaluate")
     agent: AgentConfig = section("train", "benchmark")

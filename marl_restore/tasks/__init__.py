@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 
 # task name -> its function in marl_restore.tasks.<name> (imported when the task runs: each loads only its layers)
 TASKS = {"train": "train_task", "evaluate": "evaluate_task", "optimum": "optimum_task", "check": "check_task",
-         "benchmark": "benchmark_task", "report": "report_task", "feeder_map": "feeder_map_task",
+         "freeze": "freeze_task", "benchmark": "benchmark_task", "report": "report_task", "feeder_map": "feeder_map_task",
          "fetch_feeders": "fetch_task", "ui_links": "ui_links_task"}
 
 

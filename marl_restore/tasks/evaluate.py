@@ -22,6 +22,7 @@ import logging
 import dataclasses
 import functools
 import statistics
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -103,21 +104,31 @@ def scenario_list(cfg: Config, grid: RestorationGrid) -> list[int | None]:
     return list(range(cfg.scenarios.count))
 
 
+def held_out(cfg: Config, grid: RestorationGrid) -> tuple[list[int | None], Callable[[int | None], Scenario],
+                                                          ScenarioOptima]:
+    """The config's scenario set as every evaluation (and task=freeze) gets it: the indices, scenario
+    ``index`` drawn (leaving the grid on it; None: the spec's fixed case) and their optima (one MILP for
+    the run, reused across its scenarios and warm-started from the greedy, the cache as ever; with
+    ``optimum.workers`` > 1 solved first in worker processes, into the cache the calls then read)."""
+    draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
+    optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
+    indices = scenario_list(cfg, grid)
+    if cfg.optimum.workers > 1:
+        fill_optima(cfg, indices)
+    return indices, lambda index: Scenario() if index is None else draw_scenario(grid, draws, index), optima
+
+
 def evaluate_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
     name, run, trained_run, recipe, communication = make_policy(cfg, grid)
-    draws = sampler(cfg, cfg.scenarios.split, cfg.scenarios.seed)
-    # one MILP for the run, reused across its scenarios and warm-started from the greedy (cache as ever)
-    optima = ScenarioOptima.from_config(grid, cfg, warm_start=lambda g: greedy_plan(g)["state"])
-    indices, out = scenario_list(cfg, grid), run_dir()
-    if cfg.optimum.workers > 1:  # the optima first, in worker processes, into the cache the loop then reads
-        fill_optima(cfg, indices)
+    indices, scenario_at, optima = held_out(cfg, grid)
+    out = run_dir()
     partial = PartialResults(cfg, out, len(indices))
     header = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name}
     with partial.stop_on_signals():
         for position, index in enumerate(indices):
-            scenario = Scenario() if index is None else draw_scenario(grid, draws, index)
+            scenario = scenario_at(index)
             if not partial.done(position, scenario.name):
                 partial.add(scenario_row(grid, scenario, optima, run), header)
     rows = partial.rows

@@ -17,7 +17,7 @@ task: train          # train | evaluate | optimum | check | freeze | benchmark |
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, rollout, greedy_local,
-                     #   greedy_local_clock, greedy_island_clock or milp
+                     #   greedy_local_clock, greedy_island_clock, milp, or plans (evaluate.plans)
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:
@@ -66,6 +66,10 @@ scenarios:           # the held-out set task=evaluate runs on and task=freeze wr
 
 evaluate:
   resume: null       # a task=evaluate run directory: its rows so far (an interrupted run's) are kept, the rest run
+  frozen: null       # a task=freeze file: the evaluation runs its scenarios (checked against what the sampler draws)
+                     #   against its optima (re-checked in OpenDSS); its scenario set replaces scenario and scenarios
+  plans: null        # policy=plans: JSON {scenario name: [breaker states, each closed breaker names or 0/1]} of an
+                     #   external method, each state checked before it is switched to, scored against evaluate.frozen
 
 rollout:             # task=evaluate policy=rollout: each step scores candidate moves by completing the scenario
                      #   with the base policy from each, and follows the best complete plan found so far

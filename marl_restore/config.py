@@ -114,6 +114,8 @@ class ScenariosConfig:
 @dataclass
 class EvaluateConfig:
     resume: Optional[str] = MISSING  # task=evaluate: a run directory whose rows (results.json) are kept; the rest are run
+    frozen: Optional[str] = MISSING  # a task=freeze file: its scenarios and optima replace the scenario/scenarios sections and the solves
+    plans: Optional[str] = MISSING  # policy=plans: JSON {scenario name: [breaker states]}, scored against evaluate.frozen
 
 
 @dataclass
@@ -248,8 +250,9 @@ class MapConfig:
     state: str = choice("optimum", "post_outage", "none")
 
 
-# policy= names that are not a trained run (marl_restore/tasks/evaluate.py)
-BASELINE_POLICIES = ("greedy", "greedy_multi", "rollout", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp")
+# policy= names that are not a trained run (marl_restore/tasks/evaluate.py); plans: an external method's sequences
+BASELINE_POLICIES = ("greedy", "greedy_multi", "rollout", "greedy_local", "greedy_local_clock", "greedy_island_clock", "milp",
+                     "plans")
 
 
 def section(*tasks: str, default: Any = MISSING) -> Any:
@@ -306,6 +309,12 @@ class Config:
             problem = island_problem(self.env, self.execution)
             if problem:
                 return problem
+        plans = self.policy == "plans"  # an external method's sequences against a task=freeze file
+        if self.task == "evaluate" and plans and not (self.evaluate.plans and self.evaluate.frozen):
+            return ("policy: plans scores an external method's sequences, evaluate.plans=FILE, against a task=freeze "
+                    "file, evaluate.frozen=FILE; give both")
+        if self.task == "evaluate" and not plans and self.evaluate.plans:
+            return f"evaluate.plans: only policy=plans reads it (got policy={self.policy})"
         if self.optimum.workers > 1 and not self.optimum.cache:
             return "optimum.workers: the worker processes hand their optima over through the cache (optimum.cache=true)"
         if learns and self.agent.network == "breakers" and self.env.observation != "local":

@@ -5,9 +5,11 @@
 
 ``policy``: a training run directory, ``runs:/RUN_ID`` (an MLflow run), ``models:/MODEL_ID`` (its
 logged model), ``greedy`` (centralized look-ahead), ``greedy_multi`` (its best of three rankings), ``rollout`` (the base-policy rollout on either, ``rollout.*``), ``greedy_local`` (decentralized), ``greedy_local_clock`` (the same on a shared clock), ``greedy_island_clock`` (that clock with its island's
-broadcast budget and reference phasors: not decentralized, the value of sharing them) or ``milp`` (the
-per-scenario optimum as a switching plan). Scenarios come from the command's ``scenario``
-distribution (``fixed``: the spec's one case) and ``scenarios`` set; every policy is executed with a
+broadcast budget and reference phasors: not decentralized, the value of sharing them), ``milp`` (the
+per-scenario optimum as a switching plan) or ``plans`` (an external method's switching sequences,
+``evaluate.plans``). Scenarios come from the command's ``scenario`` distribution (``fixed``: the spec's
+one case) and ``scenarios`` set, or with ``evaluate.frozen`` from a task=freeze file with their optima
+(:mod:`.frozen`: the file's set replaces both sections, nothing is solved); every policy is executed with a
 power-flow check before each action (:mod:`marl_restore.policies.execution`). Per scenario: restored
 weighted load, the optimum (cached, with its status and bound; one MILP per run, reused across the
 scenarios and warm-started from the greedy: :class:`marl_restore.optimum.ScenarioOptima`), the gap to it (and to the bound),
@@ -44,6 +46,7 @@ from ..policies.load import load_weights
 from ..results import run_dir
 from ..tracking import check_store, store_calls, tracking_uri
 from ..tracking.runs import fetch_run
+from .frozen import read_frozen, read_plans
 from .partial import PartialResults, write_csv
 from ..tracking.evaluation import log_evaluation
 
@@ -52,10 +55,14 @@ log = logging.getLogger(__name__)
 BASELINES = BASELINE_POLICIES
 
 
-def make_policy(cfg: Config, grid: RestorationGrid):
+def make_policy(cfg: Config, grid: RestorationGrid, names: list[str] | None = None):
     """(name, run function, the trained run's id or None, the execution recipe or None, the trained run's
-    ``env.communication`` or None): ``run()`` restores the grid's active scenario."""
+    ``env.communication`` or None): ``run()`` restores the grid's active scenario. ``names``: the
+    scenarios ``policy=plans`` must hold a sequence for (a frozen set's)."""
     source = cfg.policy
+    if source == "plans":  # each state checked before it is switched to, as a centralized plan
+        plans = read_plans(cfg.evaluate.plans, grid.breaker_names, names)
+        return source, lambda: execute_plan(grid, plans[grid.scenario.name]), None, None, None
     if source in GREEDY_PLANS or source == "rollout":
         plan = GREEDY_PLANS.get(source) or functools.partial(rollout_plan, **dataclasses.asdict(cfg.rollout))
         return source, lambda: (lambda p: {**execute_plan(grid, p["sequence"], decision_seconds=p["seconds"]),
@@ -121,8 +128,13 @@ def held_out(cfg: Config, grid: RestorationGrid) -> tuple[list[int | None], Call
 def evaluate_task(cfg: Config) -> dict:
     torch.set_num_threads(cfg.train.torch_threads)  # as in training: tiny networks, no thread spin under load
     grid = RestorationGrid.from_config(cfg)
-    name, run, trained_run, recipe, communication = make_policy(cfg, grid)
-    indices, scenario_at, optima = held_out(cfg, grid)
+    frozen = read_frozen(cfg.evaluate.frozen, grid, cfg) if cfg.evaluate.frozen else None
+    cfg = frozen.cfg if frozen else cfg  # a frozen file's scenario set replaces the command's
+    name, run, trained_run, recipe, communication = make_policy(cfg, grid, frozen and frozen.names)
+    if frozen:
+        indices, scenario_at, optima = range(len(frozen.scenarios)), frozen.scenarios.__getitem__, frozen.optimum
+    else:
+        indices, scenario_at, optima = held_out(cfg, grid)
     out = run_dir()
     partial = PartialResults(cfg, out, len(indices))
     header = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name}
@@ -143,8 +155,8 @@ def evaluate_task(cfg: Config) -> dict:
     results = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name,
                "execution": None if recipe is None else dataclasses.asdict(recipe), "communication": communication,
                "trained_run_id": trained_run, "scenario_kind": cfg.scenario.kind, "split": cfg.scenarios.split,
-               "seed": cfg.scenarios.seed, **summary, "per_scenario": rows, "resume_key": partial.key,
-               "resumed_rows": partial.kept, "status": "complete"}
+               "seed": cfg.scenarios.seed, "frozen": cfg.evaluate.frozen, "plans": cfg.evaluate.plans, **summary,
+               "per_scenario": rows, "resume_key": partial.key, "resumed_rows": partial.kept, "status": "complete"}
     results.update(log_evaluation(cfg, results, out, grid.spec.name))
     return results
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..config import Config
 from ..errors import ConfigError
+from ..grid.feeders import sha256
 from ..results import write_results
 from ..safe_load import UnreadableFile, load_mapping
 from .stop import SIGNALS, Stopped
@@ -25,7 +26,10 @@ def resume_key(cfg: Config) -> dict:
             "weights": cfg.feeder.weights, "policy": cfg.policy,
             "execution": None if cfg.execution is None else dataclasses.asdict(cfg.execution),
             "scenario": dataclasses.asdict(cfg.scenario),
-            "split": cfg.scenarios.split, "seed": cfg.scenarios.seed}
+            "split": cfg.scenarios.split, "seed": cfg.scenarios.seed,
+            # the files' contents; None when unset, as results written before these keys read
+            **{key: path and sha256(Path(path)) for key, path in (("frozen", cfg.evaluate.frozen),
+                                                                 ("plans", cfg.evaluate.plans))}}
 
 
 class PartialResults:

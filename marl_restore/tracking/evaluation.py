@@ -27,7 +27,7 @@ from mlflow.entities import LoggedModelInput
 
 from ..config import Config, ExecutionConfig, sections
 from ..policies.recipe import label
-from .naming import PolicyIdentity, policy_identity
+from .naming import PolicyIdentity, baseline_identity, policy_identity
 from .store import Tracker, flat_params, store_calls, tracking_uri
 
 METRICS = ("mean_gap", "median_gap", "p95_gap", "worst_gap", "within_1pct", "violations", "rejected",
@@ -80,10 +80,10 @@ def _identity(cfg: Config, results: dict) -> PolicyIdentity:
         with store_calls(cfg.tracking.timeout):
             return policy_identity(MlflowClient(tracking_uri=tracking_uri(cfg)), cfg, results)
     except Exception:  # a store that fails here: the policy named from results.json alone; logging retries
-        name = results["policy_kind"]
+        if results["policy_kind"] != "learned":
+            return baseline_identity(results)
         trained = results.get("trained_run_id")
-        reference = f"runs:/{trained}" if trained else name
-        return PolicyIdentity(reference, name, name, trained)
+        return PolicyIdentity(f"runs:/{trained}" if trained else "learned", "learned", "learned", trained)
 
 
 def log_evaluation(cfg: Config, results: dict, directory: Path, feeder: str) -> dict:

@@ -3,9 +3,9 @@ training run's name and seed) and the recipe it was executed with.
 
 The run name is short (``ieee123_scenarios s0 · turns``) and tells two learned policies apart (a short
 run id is added when the store holds two training runs of one name and seed); the ``policy_label`` tag
-says the same at length; the ``policy`` param is ``runs:/ID`` (or the baseline's name, or
-``models:/ID``), never a local path; the logged model a learned policy came from is found so the
-evaluation's metrics can be linked to it.
+says the same at length; the ``policy`` param is ``runs:/ID`` (or the baseline's name, ``plans:<file
+name>`` for an external method's sequences, or ``models:/ID``), never a local path; the logged model a
+learned policy came from is found so the evaluation's metrics can be linked to it.
 """
 
 from __future__ import annotations
@@ -107,11 +107,20 @@ def learned_identity(client: MlflowClient, source: str, trained_run_id: str | No
     return PolicyIdentity(reference, short, label, trained_run_id, model_id, run is not None)
 
 
+def baseline_identity(results: dict) -> PolicyIdentity:
+    """A policy that is not a trained run: a baseline by name; an external method's sequences
+    (``policy=plans``) by their file's name, so two methods' evaluations stay apart."""
+    name = results["policy_kind"]
+    if name == "plans":
+        stem = Path(results["plans"]).stem
+        return PolicyIdentity(f"plans:{stem}", f"plans {stem}", f"external plans: {stem}")
+    return PolicyIdentity(name, name, f"baseline: {name}")
+
+
 def policy_identity(client: MlflowClient, cfg: Config, results: dict) -> PolicyIdentity:
     """The evaluated policy, named with its execution recipe."""
     if results["policy_kind"] != "learned":
-        name = results["policy_kind"]
-        identity = PolicyIdentity(name, name, f"baseline: {name}")
+        identity = baseline_identity(results)
     else:
         identity = learned_identity(client, str(results["policy"]), results.get("trained_run_id"))
     words = ["island"] if results.get("communication") == "island" else recipe_words(execution_recipe(cfg, results))

@@ -13,11 +13,11 @@ defaults:
   - execution: default  # how a policy is run (training's checks, task=evaluate): default | joint | turns
   - override hydra/job_logging: marl_restore   # plain console lines, the run in <run dir>/__main__.log
 
-task: train          # train | evaluate | optimum | check | benchmark | report | feeder_map | fetch_feeders | ui_links
+task: train          # train | evaluate | optimum | check | freeze | benchmark | report | feeder_map | fetch_feeders | ui_links
 seed: 0
 plan: null           # task=check: JSON file, a list of breaker states (0/1 lists or closed breaker names)
 policy: null         # task=evaluate: a run directory, runs:/RUN_ID, models:/MODEL_ID, greedy, greedy_multi, rollout, greedy_local,
-                     #   greedy_local_clock, greedy_island_clock or milp
+                     #   greedy_local_clock, greedy_island_clock, milp, or plans (evaluate.plans)
 experiment_name: ieee13_default   # MLflow run name; set by conf/experiment/*.yaml
 
 train:
@@ -59,13 +59,17 @@ benchmark:            # task=benchmark: the configured set-up against a naive on
   lever_repeats: 3     # batched against per-agent updates, 1 against 2 worker processes: runs each (median, spread)
   optimum_scenarios: 10  # random test-split scenarios: per-scenario optimum, fresh cold MILP against the reused, warm-started one
 
-scenarios:           # the held-out set task=evaluate runs on (disjoint from training's by construction)
+scenarios:           # the held-out set task=evaluate runs on and task=freeze writes (disjoint from training's by construction)
   split: test
   count: 100
   seed: 0
 
 evaluate:
   resume: null       # a task=evaluate run directory: its rows so far (an interrupted run's) are kept, the rest run
+  frozen: null       # a task=freeze file: the evaluation runs its scenarios (checked against what the sampler draws)
+                     #   against its optima (re-checked in OpenDSS); its scenario set replaces scenario and scenarios
+  plans: null        # policy=plans: JSON {scenario name: [breaker states, each closed breaker names or 0/1]} of an
+                     #   external method, each state checked before it is switched to, scored against evaluate.frozen
 
 rollout:             # task=evaluate policy=rollout: each step scores candidate moves by completing the scenario
                      #   with the base policy from each, and follows the best complete plan found so far

@@ -12,7 +12,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-from ..config import ExecutionConfig, group_defaults, island_problem
+from ..config import ExecutionConfig, group_defaults
+from ..config_rules import island_problem
 from ..errors import ConfigError
 from .budget import LocalBudget
 from .execution import Choose, execute

@@ -13,7 +13,8 @@ import dataclasses
 import tempfile
 from pathlib import Path
 
-from ..config import REFERENCES, Config, compose, merged, reference_problem
+from ..config import Config, compose, merged
+from ..config_rules import REFERENCES, reference_problem
 from ..errors import ConfigError
 from ..safe_load import UnreadableFile, load_mapping
 

@@ -7,7 +7,8 @@ the drawn action removed) and re-selects. An agent left with no choice stays put
 valid whenever the current state is), so the loop ends. The stored action is the executed one.
 
 With ``islands`` (``env.communication=island``), as execution does (:mod:`marl_restore.policies.island`),
-each electrical island switches once per step: of the island's agents whose choice switches
+each electrical island switches once per step: a greedy agent's choice is its best valid action, or its
+best valid close when that action is to stay (as execution bids); of the island's agents whose choice switches
 something, the one with the highest Q-value of its choice (an exploring one, uniformly, when any
 explores); the others stay. The repair then drops a random switching agent's choice and bids again.
 """
@@ -90,7 +91,11 @@ class JointEpsilonGreedy(TensorDictModuleBase):
                 return self.stay_action(g, state)
             if explore[g]:
                 return self._uniform(candidates[g])
-            return int(torch.where(candidates[g], q[g], -torch.inf).argmax())
+            best = int(torch.where(candidates[g], q[g], -torch.inf).argmax())
+            if self.islands is None or self.changes(g, best, state):
+                return best
+            closes = candidates[g] & torch.tensor([a % 2 == 0 and self.changes(g, a, state) for a in range(len(q[g]))])
+            return int(torch.where(closes, q[g], -torch.inf).argmax()) if closes.any() else best  # as execution bids
 
         choices = {g: pick(g) for g in self.groups}
         actions = self._bids(choices, q, explore, state)

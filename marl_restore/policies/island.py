@@ -5,9 +5,10 @@ At each step, per energized island (the microgrids joined through closed breaker
 energized island is an island of its own): every agent of the island computes its best action from
 its own observation (which holds the island's messages, :mod:`marl_restore.env.observations`) among
 those it has not been refused and the island's budget admits (the closes whose demand behind them
-fits the headroom message: the exact budget screen, the mask training ran with), and bids that
-action's value when the action switches something; the
-highest bid switches, after a power-flow check of that island's switching (islands are electrically
+fits the headroom message: the exact budget screen, the mask training ran with), and bids
+the value of its best action when that switches something, else of its best close (staying never
+outbids a close: restorable load is not left dark while a member can still close one); the highest
+bid switches, after a power-flow check of that island's switching (islands are electrically
 apart, so each is checked on its own). A refused action is banned for its agent until the state
 changes. Messages per step: the island's :data:`~marl_restore.env.observations.MESSAGES` aggregates to
 each member, and one bid (a number) from each member to the others. The sequence ends when no island
@@ -31,14 +32,16 @@ Values = Callable[[str, torch.Tensor], torch.Tensor]  # (group, observation) -> 
 
 def best_bid(env, values: Values, group: str, observation: torch.Tensor, banned: set[int], state) -> tuple[float, int] | None:
     """The group's bid: (value, action) of its best action not ``banned`` when that action switches
-    something; None when its best is to stay."""
+    something, else of its best close (staying never outbids restoring load; opening never replaces
+    staying); None when it has neither."""
     q = values(group, observation).clone()
     if banned:
         q[list(banned)] = -torch.inf
     action = int(q.argmax())
-    if not torch.isfinite(q[action]) or not env.actions.changes(group, action, state):
-        return None
-    return float(q[action]), action
+    if not env.actions.changes(group, action, state):
+        q[[a for a in range(q.numel()) if a % 2 or not env.actions.changes(group, a, state)]] = -torch.inf
+        action = int(q.argmax())
+    return (float(q[action]), action) if torch.isfinite(q[action]) else None
 
 
 @torch.inference_mode()

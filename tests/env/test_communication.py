@@ -106,6 +106,31 @@ def test_island_execution_switches_the_best_bid_and_never_violates():
     assert execute_island(env, policy.values)["violations"] == 0  # a learned policy's own values run too
 
 
+def test_staying_never_outbids_a_close_in_execution_and_selection():
+    """Values that rank a redundant open (staying) above every close: an island still closes until no
+    member has an admissible close left, in execution and in training's greedy selection."""
+    cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "env.opening=false",
+                   "train.eps_max=0", "train.eps_min=0"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    torch.manual_seed(0)
+    bids = {g: torch.rand(env.n_actions[g]) for g in env.group_names}
+    for q in bids.values():
+        q[1::2] += 5.0  # every open (redundant while the breaker is open: staying) beats every close
+    out = execute_island(env, lambda g, obs: bids[g])
+    state = tuple(out["state"])
+    assert out["violations"] == 0 and sum(state) > sum(env.grid.post_outage_state)
+    fits = env.grid.flips_within_budget(state)
+    for b, closed in enumerate(state):  # every close left is out of budget or refused by the power flow
+        if not closed and fits[b] and b not in env.grid.forbidden:
+            assert not env.grid.is_feasible(tuple(1 if i == b else s for i, s in enumerate(state)))
+    selector, td = make_selector(env, cfg, seed=1), env.reset()
+    for g in env.group_names:
+        td[g, "action_value"] = bids[g]
+    selector(td)
+    moving = [g for g in env.group_names if env.actions.changes(g, int(td[g, "action"]), env.breaker_state)]
+    assert len(moving) == 1 and int(td[moving[0], "action"]) % 2 == 0  # one close, though staying scores higher
+
+
 @pytest.mark.parametrize("overrides, problem", [
     (["env.communication=island"], "env.observation=local"),
     (["env.communication=island", "env.observation=local", "env.mask_check=budget", "execution=turns"], "execution.turns"),

@@ -2,6 +2,7 @@
 out in its base scenario; the tiny training runs that many tests read are trained once per session; one
 optimum cache per session (empty at the start, as on a fresh clone). ``marl_cli`` runs the real command line."""
 import os
+import secrets
 import subprocess
 import sys
 from pathlib import Path
@@ -15,10 +16,16 @@ from marl_restore.grid.scenario import Scenario
 @pytest.fixture(scope="session", autouse=True)
 def session_cache(tmp_path_factory):
     """One optimum cache for the whole run, shared by in-process tasks and ``marl_cli``: every case's optimum
-    is solved once per session, never read from the user's ~/.cache. Tests of the cache itself set their own."""
+    is solved once per session, never read from the user's ~/.cache. Tests of the cache itself set their own.
+    Its entries are signed with a session key in a temporary folder (``MARL_RESTORE_CACHE_KEY``), never the
+    user's own key file (made in ~/.cache on first use when the variable is unset)."""
     folder = tmp_path_factory.mktemp("cache")
+    key = tmp_path_factory.mktemp("cache_key") / "optimum-cache.key"
+    key.write_bytes(secrets.token_bytes(32))
+    key.chmod(0o600)
     patch = pytest.MonkeyPatch()
     patch.setenv("MARL_RESTORE_CACHE", str(folder))
+    patch.setenv("MARL_RESTORE_CACHE_KEY", str(key))
     yield folder
     patch.undo()
 

@@ -4,8 +4,10 @@ small cases (``enumerate.py``), the bound MILP with its OpenDSS proof loop above
 ``bounded`` (the budget ended first: ``upper_bound_weighted`` bounds every state) or ``infeasible``.
 
 Results are cached in the user cache (``cache.py``) so training runs compare against the same number
-without recomputing it. :class:`ScenarioOptima` solves one grid's scenarios one after another with the
-MILP built once and warm-started (task=evaluate, task=benchmark).
+without recomputing it; an entry is believed when it is signed with the reader's key (``signature.py``)
+and holds up against a fresh OpenDSS solve of its state (``evidence.py``). :class:`ScenarioOptima`
+solves one grid's scenarios one after another with the MILP built once and warm-started (task=evaluate,
+task=benchmark).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from .cache import (ENTRY_KEYS, cache_key, entry_path, feeder_file_digests, opti
                     write_entry)
 from .enumerate import enumerate_optimum
 from .evidence import agrees, entry_problem
+from .signature import cache_secret
 
 __all__ = ["ENTRY_KEYS", "cache_key", "enumerate_optimum", "feeder_file_digests", "fill_optima", "milp_options",
            "optimum_cache_dir",
@@ -92,10 +95,12 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     ``method``: enumeration (every state solved), milp, or auto (enumeration when 2^n <= max_states).
     ``milp``: MILP options over the conf/config.yaml defaults (MILPConfig's fields).
     ``reuse``: the MILP of :class:`ScenarioOptima` (built once, warm-started) instead of a fresh one.
-    The summary says whether it came from the cache (``cached``) and under which ``cache_key``.
+    The summary says whether it came from the cache (``cached``) and under which ``cache_key``. With the
+    cache, a key file that cannot be used (:func:`.signature.cache_secret`) is a ConfigError first.
     """
     method, opts, key, path = _cache_slot(grid, max_states, method, milp)
-    entry = believed_entry(grid, read_entry(path, key), path) if use_cache else None
+    secret = cache_secret() if use_cache else None  # a bad key file is one error line before any solve
+    entry = believed_entry(grid, read_entry(path, key, secret), path) if use_cache else None
     if entry is not None:
         return {**entry, "cached": True}
     start = time.perf_counter()
@@ -110,7 +115,7 @@ def solve_optimum(grid: RestorationGrid, max_states: int = 1 << 20, use_cache: b
     summary["seconds"] = time.perf_counter() - start
     summary["cache_key"] = key
     if use_cache:
-        write_entry(path, summary)
+        write_entry(path, summary, secret)
     summary["cached"] = False
     return summary
 

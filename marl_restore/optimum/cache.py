@@ -1,5 +1,6 @@
-"""The optimum cache: one JSON entry per case, keyed on everything that decides the answer, written
-atomically; an unreadable or foreign entry is solved again, never a crash."""
+"""The optimum cache: one JSON entry per case, keyed on everything that decides the answer, signed with
+the user's (or team's) key (:mod:`.signature`), written atomically; an unreadable, foreign or unsigned
+entry, or one signed with another key, is solved again, never a crash."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 from ..grid import RestorationGrid
 from ..grid.feeders import default_cache_dir, file_digests, manifest_files
 from ..safe_load import UnreadableFile, load_json
+from .signature import FIELD, cache_secret, sign, signature_problem
 
 # Part of the cache key. Bump it whenever a change to the engine (grid/), the MILP (optimum/milp/) or
 # the enumeration can change the optimum of a case: older cache entries are then unused.
@@ -58,30 +60,38 @@ def entry_path(grid: RestorationGrid, method: str, key: str) -> Path:
     return optimum_cache_dir() / f"{grid.spec.name}-{grid.spec.coupling}-{grid.scenario.name}-{method}-{key}.json"
 
 
-def read_entry(path: Path, key: str) -> dict | None:
-    """The cached summary at ``path``; None when there is none, or it is unreadable or not this key's."""
+def read_entry(path: Path, key: str, secret: bytes | None = None) -> dict | None:
+    """The cached summary at ``path`` as written, its signature taken off; None when there is none, or it is
+    unreadable, not this key's, or not signed with ``secret`` (default: :func:`.signature.cache_secret`)."""
     try:
         entry = load_json(path)
     except FileNotFoundError:
         return None
     except (OSError, UnreadableFile):  # truncated, garbage, too large or too deep
         entry = None
-    if isinstance(entry, dict) and entry.get("cache_key") == key and set(ENTRY_KEYS) <= entry.keys():
-        return entry
-    print(f"marl_restore: optimum cache entry {path} is unreadable or foreign; solving again", file=sys.stderr)
-    return None
+    if not (isinstance(entry, dict) and entry.get("cache_key") == key and set(ENTRY_KEYS) <= entry.keys()):
+        print(f"marl_restore: optimum cache entry {path} is unreadable or foreign; solving again", file=sys.stderr)
+        return None
+    problem = signature_problem(entry, cache_secret() if secret is None else secret)
+    if problem:
+        print(f"marl_restore: optimum cache entry {path} is not believed ({problem}); solving again", file=sys.stderr)
+        return None
+    return {k: v for k, v in entry.items() if k != FIELD}
 
 
-def write_entry(path: Path, summary: dict) -> None:
-    """Atomic: a temporary file in the same folder, then os.replace. Parallel writers of one key each
+def write_entry(path: Path, summary: dict, secret: bytes | None = None) -> None:
+    """Signed with ``secret`` (default: :func:`.signature.cache_secret`) over the JSON as a reader will load
+    it. Atomic: a temporary file in the same folder, then os.replace. Parallel writers of one key each
     replace the whole file, so a reader sees one complete entry (or none). The file's mode follows the
     user's umask (a shared cache is readable by those it is shared with), unlike mkstemp's 0600."""
+    entry = json.loads(json.dumps(plain(summary)))  # what a reader gets back (lists, string keys)
+    entry[FIELD] = sign(entry, cache_secret() if secret is None else secret)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(plain(summary), f, indent=2)
+            json.dump(entry, f, indent=2)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

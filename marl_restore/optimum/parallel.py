@@ -18,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from ..config import Config
 from ..grid import RestorationGrid
 from ..grid.scenario import Scenario, draw_scenario
+from .signature import cache_secret
 
 _WORKER: dict = {}  # per process: the config, its grid and its scenario sampler
 
@@ -54,12 +55,16 @@ def fill_optima(cfg: Config, indices: Sequence[int | None], workers: int | None 
     """The optimum summaries of scenarios ``indices`` of ``cfg``'s scenario set (``cfg.scenario`` drawn
     for ``cfg.scenarios.split`` and ``seed``, as task=evaluate draws them; ``None``, or any index under
     ``scenario=fixed``, is the spec's fixed case), in the order given, each also written to the
-    optimum cache when ``cfg.optimum.cache``. ``workers`` (default ``cfg.optimum.workers``) spawned
-    processes share the scenarios one at a time; 1 solves them here, one after another."""
+    optimum cache when ``cfg.optimum.cache`` (signed: spawned workers read the key file this process
+    made or checked, ``$MARL_RESTORE_CACHE_KEY`` passed on in their environment). ``workers`` (default
+    ``cfg.optimum.workers``) spawned processes share the scenarios one at a time; 1 solves them here, one
+    after another."""
     workers = cfg.optimum.workers if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"optimum.workers: expected at least 1, got {workers}")
     indices = list(indices)
+    if cfg.optimum.cache:  # the key file made (or refused, one error line) here, before workers read it
+        cache_secret()
     if workers == 1 or len(indices) <= 1:
         saved = dict(_WORKER)
         try:

@@ -1,5 +1,7 @@
 """An optimum cache entry is evidence, not truth (issue 35): a poisoned entry with the right key was
-returned as ``optimal``. Now its state is solved fresh and its value recomputed before it is used."""
+returned as ``optimal``. Now its state is solved fresh and its value recomputed before it is used: the
+second line of defence, behind the entry's signature (test_cache_signature.py), so these poisons are
+signed with the reader's key."""
 
 import json
 import os
@@ -7,7 +9,8 @@ import os
 import pytest
 
 from marl_restore.grid import RestorationGrid
-from marl_restore.optimum import solve_optimum
+from marl_restore.optimum import solve_optimum, write_entry
+from marl_restore.optimum.signature import FIELD
 
 
 @pytest.fixture
@@ -22,8 +25,12 @@ def grid():
 
 
 def poison(path, **fields):
+    """The entry with ``fields`` changed, signed again with the reader's key: what the evidence checks stop
+    when the signature does not (an entry from a trusted writer's bug, or from a key holder; the signature
+    itself is tests/optimum/test_cache_signature.py's)."""
     entry = json.loads(path.read_text())
-    path.write_text(json.dumps({**entry, **fields}))
+    del entry[FIELD]
+    write_entry(path, {**entry, **fields})
 
 
 POISONS = {

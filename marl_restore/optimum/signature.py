@@ -92,8 +92,8 @@ def _read_key(path: Path) -> bytes:
     finally:
         os.close(fd)
     if not data:
-        raise ConfigError(f"{_where(path)} is empty; a key holds at least {KEY_BYTES} random bytes (delete it to "
-                          f"have a new one made, or head -c {KEY_BYTES} /dev/urandom > {path}){fix}")
+        raise ConfigError(f"{_where(path)} is empty; a key holds at least {KEY_BYTES} random bytes "
+                          f"(head -c {KEY_BYTES} /dev/urandom > {path}){fix}")
     if len(data) < KEY_BYTES:
         raise ConfigError(f"{_where(path)} holds {len(data)} bytes; a key holds at least {KEY_BYTES} random bytes "
                           f"(head -c {KEY_BYTES} /dev/urandom > {path}){fix}")

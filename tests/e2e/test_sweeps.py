@@ -100,6 +100,7 @@ def test_a_failing_job_is_recorded_and_the_sweep_goes_on_then_exits_non_zero(tmp
     assert runs[summary["jobs"][1]["mlflow_run_id"]] == "FAILED" and runs[summary["jobs"][2]["mlflow_run_id"]] == "FINISHED"
 
 
+@pytest.mark.slow  # a multirun of three jobs
 def test_a_running_multirun_keeps_the_config_it_was_launched_with(tmp_path):
     """The basic launcher composes each job when it starts it: an experiment file edited (a changed value,
     a key the schema lacks) while job 0 runs changes and fails nothing of job 1, which composes from the

@@ -132,6 +132,7 @@ def test_parallel_writers_of_one_key_never_leave_a_partial_entry(tmp_path):
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left
 
 
+@pytest.mark.slow  # two process starts
 def test_results_json_says_cached_and_the_key(cache, tmp_path):
     results = []
     for run in range(2):

@@ -138,7 +138,8 @@ def test_the_figures_are_real_images(sweep):
         assert f"]({name})" in md
 
 
-def test_a_store_without_runs_or_unreachable_is_one_error_line(tmp_path):
+@pytest.mark.slow  # a process start; the other stores: the test below
+def test_a_store_without_runs_is_one_error_line_on_the_command_line(tmp_path):
     (tmp_path / "empty.db").touch()  # an empty sqlite file: the start-up check gives it MLflow's tables, no runs
     uri = f"sqlite:///{tmp_path}/empty.db"
     proc = subprocess.run([sys.executable, "-m", "marl_restore", "task=report", f"tracking.uri={uri}",
@@ -146,6 +147,13 @@ def test_a_store_without_runs_or_unreachable_is_one_error_line(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-2000:]
     assert proc.stderr.startswith("error: tracking.uri: ") and "holds no FINISHED training or evaluation run" in proc.stderr
+    assert not (tmp_path / "report").exists()
+
+
+def test_a_store_without_runs_absent_or_unreachable_is_refused(tmp_path):
+    (tmp_path / "empty.db").touch()
+    with pytest.raises(ConfigError, match="^tracking.uri: .*holds no FINISHED training or evaluation run"):
+        report_task(compose([f"tracking.uri=sqlite:///{tmp_path}/empty.db", f"report.dir={tmp_path}/report"]))
     assert not (tmp_path / "report").exists()
     with pytest.raises(ConfigError, match="^tracking.uri: no MLflow store at"):  # an absent file is not created
         report_task(compose([f"tracking.uri=sqlite:///{tmp_path}/absent.db", f"report.dir={tmp_path}/r"]))

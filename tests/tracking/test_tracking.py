@@ -7,11 +7,14 @@ import socket
 import subprocess
 import sys
 
+import pytest
+
 from marl_restore.config import compose
 from marl_restore.tracking import Tracker
 from marl_restore.tasks.report import report_task
 
 
+@pytest.mark.slow  # four processes; the same checks in-process: test_store_faults, test_report
 def test_a_store_that_cannot_be_used_is_one_line_before_any_work(tmp_path):
     (tmp_path / "garbage.db").write_text("not a database\n" * 100)
     (tmp_path / "a_file").write_text("")

@@ -17,11 +17,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
+
+if TYPE_CHECKING:
+    from ..env.actions import JointActions
 
 
 def epsilon(episode: int, eps_max: float, eps_min: float, decay: float) -> float:
@@ -36,12 +40,12 @@ class JointEpsilonGreedy(TensorDictModuleBase):
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
                  schedule: tuple[float, float, float] = (1.0, 1.0, 0.0),
                  islands: Callable[[torch.Tensor], list[list[str]]] | None = None,
-                 changes: Callable[[str, int, torch.Tensor], bool] | None = None):
+                 actions: JointActions | None = None):
         """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it;
-        ``islands`` (state -> the groups of each island) and ``changes`` (whether an action switches
-        something): one switching per island and step."""
+        ``islands`` (state -> the groups of each island) with the env's ``actions`` (which actions switch or
+        close): one switching per island and step."""
         super().__init__()
-        self.islands, self.changes = islands, changes
+        self.islands, self.actions = islands, actions
         self.schedule = schedule
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
@@ -65,7 +69,7 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             return dict(choices)
         actions = {g: self.stay_action(g, state) for g in self.groups}
         for island in self.islands(state):
-            bidders = [g for g in island if self.changes(g, choices[g], state)]
+            bidders = [g for g in island if self.actions.changes(g, choices[g], state)]
             if not bidders:
                 continue
             exploring = [g for g in bidders if explore[g]]
@@ -92,9 +96,9 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             if explore[g]:
                 return self._uniform(candidates[g])
             best = int(torch.where(candidates[g], q[g], -torch.inf).argmax())
-            if self.islands is None or self.changes(g, best, state):
+            if self.islands is None or self.actions.changes(g, best, state):
                 return best
-            closes = candidates[g] & torch.tensor([a % 2 == 0 and self.changes(g, a, state) for a in range(len(q[g]))])
+            closes = candidates[g] & self.actions.closes(g, state)
             return int(torch.where(closes, q[g], -torch.inf).argmax()) if closes.any() else best  # as execution bids
 
         choices = {g: pick(g) for g in self.groups}
@@ -102,7 +106,7 @@ class JointEpsilonGreedy(TensorDictModuleBase):
         rounds = 0
         while self.is_valid is not None and not self.is_valid(actions, state):
             rounds += 1
-            movers = self.groups if self.islands is None else [g for g in self.groups if self.changes(g, actions[g], state)]
+            movers = self.groups if self.islands is None else [g for g in self.groups if self.actions.changes(g, actions[g], state)]
             if not movers:  # everyone stays: the current state, feasible
                 break
             g = movers[int(torch.randint(len(movers), (1,), generator=self.generator))]

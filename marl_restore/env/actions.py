@@ -34,6 +34,12 @@ class JointActions:
         """Whether the group's action alone changes the state (not a redundant action)."""
         return int(state[self.group_breakers[group][action // 2]]) != 1 - action % 2
 
+    def closes(self, group: str, state: Sequence[int] | torch.Tensor) -> torch.Tensor:
+        """Bool mask over the group's actions: those that close one of its open breakers."""
+        mask = torch.zeros(self.n_actions[group], dtype=torch.bool)
+        mask[0::2] = torch.as_tensor(state)[self._breaker_index[group]] == 0
+        return mask
+
     def stay(self, group: str, state: Sequence[int] | torch.Tensor) -> int:
         """A redundant action (changes nothing): valid whenever the current state is feasible."""
         return self.idle(group, int(state[self.group_breakers[group][0]]) == 1)

@@ -39,7 +39,7 @@ def best_bid(env, values: Values, group: str, observation: torch.Tensor, banned:
         q[list(banned)] = -torch.inf
     action = int(q.argmax())
     if not env.actions.changes(group, action, state):
-        q[[a for a in range(q.numel()) if a % 2 or not env.actions.changes(group, a, state)]] = -torch.inf
+        q[~env.actions.closes(group, state)] = -torch.inf
         action = int(q.argmax())
     return (float(q[action]), action) if torch.isfinite(q[action]) else None
 

@@ -131,10 +131,9 @@ def evaluate_task(cfg: Config) -> dict:
     frozen = read_frozen(cfg.evaluate.frozen, grid, cfg) if cfg.evaluate.frozen else None
     cfg = frozen.cfg if frozen else cfg  # a frozen file's scenario set replaces the command's
     name, run, trained_run, recipe, trained_env = make_policy(cfg, grid, frozen and frozen.names)
-    if frozen:
-        indices, scenario_at, optima = range(len(frozen.scenarios)), frozen.scenarios.__getitem__, frozen.optimum
-    else:
-        indices, scenario_at, optima = held_out(cfg, grid)
+    indices, scenario_at, optima = held_out(cfg, grid)  # a frozen set is the sampler's (read_frozen checks)
+    if frozen:  # its claimed optima checked against this run's own
+        solve, optima = optima, lambda: frozen.confirmed(solve())
     out = run_dir()
     partial = PartialResults(cfg, out, len(indices))
     header = {"task": "evaluate", "feeder": grid.spec.name, "policy": cfg.policy, "policy_kind": name}

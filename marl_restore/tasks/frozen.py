@@ -15,7 +15,9 @@ A reader refuses, with one ConfigError line naming the file and the key, a file 
 version, another optimum model version, another feeder or spec digest, a scenario that is not what the
 sampler draws for the file's distribution, split, seed and index (the file and the code's draws must be
 the same set), and an optimum whose state does not hold up in one fresh OpenDSS solve
-(:func:`marl_restore.optimum.evidence.entry_problem`, as for a cache entry).
+(:func:`marl_restore.optimum.evidence.entry_problem`, as for a cache entry). Scores are taken against the
+evaluation's own optima (solved, or read from the reader's signed cache), never the file's claim: a file
+whose `optimal` value differs from a proven one is refused (:meth:`FrozenSet.confirmed`).
 """
 
 from __future__ import annotations
@@ -116,9 +118,18 @@ class FrozenSet:
     def names(self) -> list[str]:
         return [s.name for s in self.scenarios]
 
-    def optimum(self) -> dict:
-        """The optimum of the grid's active scenario (``ScenarioOptima``'s call, from the file)."""
-        return self.optima[self.grid.scenario.name]
+    def confirmed(self, solved: dict) -> dict:
+        """``solved``, this run's own optimum of the grid's active scenario (solved, or read from the reader's
+        signed cache), once the file's claim agrees with it: a file that calls a state optimal can be edited
+        (feasible, every figure made to agree, yet worse), so a proof is never taken from it. Both
+        ``optimal`` and of other values: a ConfigError naming the file and the scenario."""
+        name, claim = self.grid.scenario.name, self.optima[self.grid.scenario.name]
+        if claim["status"] == solved.get("status") == "optimal" and \
+                abs(claim["optimum_weighted"] - solved["optimum_weighted"]) > 1e-6 * max(1.0, solved["optimum_weighted"]):
+            raise ConfigError(f"{self.path}: scenario {name}: the file's optimal {claim['optimum_weighted']:.6g} "
+                              f"weighted is not this code's proven optimum {solved['optimum_weighted']:.6g} "
+                              "(freeze the set again)")
+        return solved
 
 
 def read_frozen(path: str, grid: RestorationGrid, cfg: Config) -> FrozenSet:

@@ -207,3 +207,26 @@ def test_the_command_line_refuses_a_frozen_file_of_another_model_version_with_ex
         f"error: {path}: optimum.model_version {OPTIMUM_MODEL_VERSION - 1}, this code's is {OPTIMUM_MODEL_VERSION}: "
         "its optima come from another engine or MILP (freeze the set again)")
     assert not (tmp_path / "run" / "scenarios.csv").exists()
+
+
+def test_a_frozen_optimum_forged_consistently_is_refused_not_scored_against(frozen, tmp_path, monkeypatch, shared_grid):
+    """A file whose `optimal` state is feasible and worse, every figure made to agree (it passes the fresh-solve
+    check), is refused against this run's own optimum; the scores are never taken against the file's claim."""
+    monkeypatch.chdir(tmp_path)
+    data, grid = frozen_data(frozen), shared_grid("ieee13")
+    cfg = compose(["task=evaluate", *SET])
+    draw_scenario(grid, sampler(cfg, "test", 11), 0)
+    record = data["scenarios"][0]["optimum"]
+    for dropped in record["closed_breakers"]:  # the optimum with one close undone, where that stays feasible
+        closed = [b for b in record["closed_breakers"] if b != dropped]
+        result = grid.evaluate_fresh(tuple(int(b in closed) for b in grid.breaker_names))
+        if result.feasible and result.restored_weighted < record["optimum_weighted"]:
+            break
+    record.update(closed_breakers=closed, optimum_weighted=result.restored_weighted,
+                  upper_bound_weighted=result.restored_weighted, optimum_rated_kw=result.restored_rated_kw,
+                  optimum_kw=result.restored_kw)
+    path = tmp_path / "forged.json"
+    path.write_text(json.dumps(data))
+    read_frozen(str(path), grid, cfg)  # the state holds up in OpenDSS: only a proof can tell
+    with pytest.raises(ConfigError, match=rf"^{path}: scenario test-0: the file's optimal .* is not this code's proven optimum"):
+        evaluate_task(compose(["task=evaluate", "policy=greedy", f"evaluate.frozen={path}"]))

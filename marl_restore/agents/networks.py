@@ -11,7 +11,8 @@ section demand, section weight, their product, the open demand and weighted dema
 microgrid's edge), and a one-hot of its index (so breakers may still differ); per agent, shared by
 its breakers: its DERs' mean available fraction, mean and largest output fraction, the spare
 share of its rating (available times unused), and their mean and largest phase loading (phase
-current over the per-phase limit); under ``env.communication=island`` also its island's messages. Outputs in the env's order [close b0, open b0, ...],
+current over the per-phase limit); under ``env.communication=island`` also its island's messages,
+and per breaker the forecast of the island reference's phase loading after its close. Outputs in the env's order [close b0, open b0, ...],
 then the no-op's value (from the per-agent features) when the env has one.
 """
 
@@ -30,9 +31,12 @@ class BreakerQNet(torch.nn.Module):
     """Per-breaker Q-values of one agent from its ``local`` observation and its microgrid's layout."""
 
     def __init__(self, parents: list[int], n_ders: int, hidden: list[int], messages: int = 0):
+        """``messages``: the island's aggregates per agent (0 without communication); with them the
+        observation also holds one phase forecast per breaker."""
         super().__init__()
         n = self.n = len(parents)
         self.n_ders, self.messages = n_ders, messages
+        self.forecast = 1 if messages else 0
         subtree = torch.zeros(n, n)  # subtree[i, j] = 1: breaker j is i or hangs behind i
         parent = torch.zeros(n, n)  # parent[i, p] = 1: breaker i hangs on p's far section
         for j in range(n):
@@ -46,13 +50,13 @@ class BreakerQNet(torch.nn.Module):
         self.register_buffer("parent", parent)
         self.register_buffer("edge", (parent.sum(-1) == 0).float())
         self.register_buffer("index", torch.eye(n))
-        self.score = MLP(in_features=8 + CONTEXT + messages + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
+        self.score = MLP(in_features=8 + self.forecast + CONTEXT + messages + n, out_features=2, num_cells=list(hidden), activation_class=torch.nn.ReLU)
 
     def context(self, obs: torch.Tensor) -> torch.Tensor:
         """[..., CONTEXT + messages]: the agent's DERs' mean available, mean and largest output, spare share,
         mean and largest phase loading; then its island's messages."""
         n, d = self.n, self.n_ders
-        heard = obs[..., 4 * n + 3 * d:]  # the island's messages (none without communication)
+        heard = obs[..., obs.shape[-1] - self.messages:]  # the island's messages (none without communication)
         if d == 0:
             return torch.cat([obs.new_zeros(*obs.shape[:-1], CONTEXT), heard], -1)
         available, output, phase = (obs[..., 4 * n + k * d:4 * n + (k + 1) * d] for k in range(3))
@@ -67,7 +71,8 @@ class BreakerQNet(torch.nn.Module):
         per_breaker = torch.stack([
             status, out, demand, weight, demand * weight,
             open_demand @ self.subtree.T, (open_demand * weight) @ self.subtree.T,
-            status @ self.parent.T + self.edge.expand_as(status)], -1)
+            status @ self.parent.T + self.edge.expand_as(status),
+            *([obs[..., 4 * n + 3 * self.n_ders:5 * n + 3 * self.n_ders]] if self.forecast else [])], -1)
         context = self.context(obs)
         shared = context.unsqueeze(-2).expand(*context.shape[:-1], n, context.shape[-1])
         index = self.index.expand(*obs.shape[:-1], n, n)
@@ -79,6 +84,6 @@ def make_qnet(network: str, n_obs: int, n_actions: int, hidden: list[int], layou
     if network == "mlp":
         return MLP(in_features=n_obs, out_features=n_actions, num_cells=list(hidden), activation_class=torch.nn.ReLU)
     net = BreakerQNet(layout["parents"], layout["n_ders"], hidden, layout.get("messages", 0))
-    if 4 * net.n + 3 * net.n_ders + net.messages != n_obs or 2 * net.n != n_actions:
+    if (4 + net.forecast) * net.n + 3 * net.n_ders + net.messages != n_obs or 2 * net.n != n_actions:
         raise ConfigError(f"agent.network: breakers needs env.observation=local ({n_obs} inputs, {n_actions} actions)")
     return net

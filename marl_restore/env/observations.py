@@ -15,7 +15,12 @@ step, appended to each one's observation: the island's budget headroom (its DERs
 the DER tolerance, less its energized rated load; over the receiver's own DER kW rating, the unit its
 section demands are observed in, so a close fits the budget when the demand behind it is at most the
 headroom), its grid-forming reference unit's largest phase current over its rated phase current, and
-the share of the feeder's microgrids in the island. Microgrids of
+the share of the feeder's microgrids in the island. Before those three, one number per own breaker: the
+reference unit's largest phase current after closing it, over its rated phase current, forecast by the agent
+from the reference's broadcast terminal phasors and its share of the island's available kW (the other
+units inject balanced power, so the close's unbalanced part and the reference's share of its balanced
+part land on the reference), and its own microgrid's per-phase demand behind the breaker (one-line
+diagram and meters): how much of the shared phase limit a close would take. Microgrids of
 different islands share nothing; a microgrid in no energized island hears zeros. Execution then lets
 each island agree which agent acts (its bids: :mod:`marl_restore.policies.island`).
 
@@ -35,6 +40,46 @@ KINDS = ("paper", "local")
 MESSAGES = 3  # per agent and step under communication=island: island budget headroom, reference phase loading, agent share
 
 
+def phase_current_after(volts: np.ndarray, amps: np.ndarray, added: np.ndarray, share: float) -> np.ndarray:
+    """A grid-forming reference's phase currents (A) after a close adding ``added`` (kVA per phase, rows per
+    close) to its island: ``amps`` (the currents it injects) plus the close's unbalanced part and ``share``
+    of its balanced part, at its terminal ``volts``; the other units inject balanced power."""
+    unbalanced = added - (1.0 - share) * added.sum(axis=-1, keepdims=True) / 3
+    return np.abs(amps + np.conj(unbalanced * 1000.0 / volts))
+
+
+def reference_phasors(result: GridResult, d: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(terminal phase voltages, injected phase currents) of DER ``d`` in ``result``, or None (no 3-phase terminal)."""
+    if not result.der_phase_volts or len(result.der_phase_volts[d]) < 6:
+        return None
+    v, c = np.asarray(result.der_phase_volts[d][:6]), np.asarray(result.der_phase_amps[d][:6])
+    return v[0::2] + 1j * v[1::2], -(c[0::2] + 1j * c[1::2])
+
+
+class OwnLayout:
+    """Each agent's own breakers as its operator knows them (:meth:`Observer.parents`): which hangs behind which."""
+
+    def __init__(self, parents: dict[str, list[int]]):
+        self.parent = parents
+        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
+                         for g, ps in self.parent.items()}
+
+    def energizes(self, group: str, status, values, i: int):
+        """``values`` (per own breaker's section: a number, or a row such as per-phase kVA) summed over what
+        a close of own breaker ``i`` energizes: 0 behind an open own breaker, else its section and what
+        hangs on it through closed own breakers."""
+        parent = self.parent[group][i]
+        total = values[i] * 0
+        if parent >= 0 and not status[parent]:
+            return total
+        stack = [i]
+        while stack:
+            j = stack.pop()
+            total = total + values[j]
+            stack += [c for c in self.children[group][j] if status[c]]
+        return total
+
+
 class Observer:
     def __init__(self, grid: RestorationGrid, actions: JointActions, kind: str, group_ders: dict[str, list[int]],
                  communication: str = "none"):
@@ -42,13 +87,18 @@ class Observer:
         self.group_ders = group_ders
         self._der_kw = {g: max(float(grid.base_der_kw[d].sum()), 1e-9) for g, d in group_ders.items()}
         self.weight_scale = max(float(grid.base_load_weight.max()), 1.0)  # weights are observed over it
+        self.layout = OwnLayout({g: self.parents(g) for g in actions.group_names})
+        if communication == "island" and kind == "local":  # each section's per-phase layout of load
+            self._base_kw = np.bincount(grid.load_section, weights=grid.base_load_kw, minlength=grid.n_sections)
+            self._flows = grid.base_section_phase_power()
+            self._behind = np.array([far for _, far in grid.breaker_sections], dtype=int)
         self.refresh()
 
     def size(self, group: str) -> int:
         n = len(self.actions.group_breakers[group])
         if self.kind == "paper":
             return n
-        return 4 * n + 3 * len(self.group_ders[group]) + (MESSAGES if self.communication == "island" else 0)
+        return 4 * n + 3 * len(self.group_ders[group]) + (n + MESSAGES if self.communication == "island" else 0)
 
     def parents(self, group: str) -> list[int]:
         """Per own breaker, the local index of the own breaker whose far section it hangs on, or -1."""
@@ -73,6 +123,10 @@ class Observer:
             self._fixed[group] = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
                                                  self._available[d]])
         self._measured = (None, None, None)  # (result, every DER's output fraction, its phase loading)
+        if hasattr(self, "_flows"):  # the active scenario's per-phase demand: base flows scaled by section demand
+            kw = np.bincount(g.load_section, weights=g.load_rated_kw, minlength=g.n_sections)
+            scale = np.divide(kw, self._base_kw, out=np.zeros_like(kw), where=self._base_kw > 0)
+            self._phase_demand = self._flows * scale[:, None]
 
     def _measure(self, result: GridResult) -> tuple[np.ndarray, np.ndarray]:
         if self._measured[0] is not result:  # every agent reads the same instruments of one state
@@ -110,10 +164,35 @@ class Observer:
     def messages(self, group: str, state, result: GridResult) -> np.ndarray:
         """What the group hears from its island (module docstring): its island's data only."""
         label = self.island_of(group, state)
+        n = len(self.actions.group_breakers[group])
         if label is None:
-            return np.zeros(MESSAGES)
+            return np.zeros(n + MESSAGES)
         headroom, loading, share = self._island_aggregates(state, result)[label]
-        return np.array([headroom / self._der_kw[group], loading, share])
+        forecast = self.phase_forecast(group, state, result, label)
+        return np.concatenate([forecast, [headroom / self._der_kw[group], loading, share]])
+
+    def phase_forecast(self, group: str, state, result: GridResult, label: int) -> np.ndarray:
+        """Per own breaker: the island reference's largest phase current after closing it, over its rated
+        phase current (module docstring); its present loading for a closed breaker or one that adds nothing."""
+        g = self.grid
+        _, members, reference = g._energized_islands(state)
+        d = reference[label]
+        now = float(np.clip(np.nan_to_num(result.der_phase_loading[d]), 0.0, 10.0))
+        breakers = self.actions.group_breakers[group]
+        phasors = reference_phasors(result, d)
+        if phasors is None or not np.all(np.abs(phasors[0]) > 0):
+            return np.full(len(breakers), now)
+        status = [bool(state[b]) for b in breakers]
+        demand = self._phase_demand[self._behind[breakers]]
+        opened = [i for i, s in enumerate(status) if not s]
+        out = np.full(len(breakers), now)
+        if opened:
+            added = np.array([self.layout.energizes(group, status, demand, i) for i in opened])
+            cap = g.der_kw_cap[members[label]].sum()
+            share = float(g.der_kw_cap[d] / cap) if cap > 0 else 0.0
+            after = phase_current_after(phasors[0][None, :], phasors[1][None, :], added, share).max(axis=1)
+            out[opened] = np.clip(after / g.der_rated_amps[d], 0.0, 10.0)
+        return out
 
     def _island_aggregates(self, state, result: GridResult) -> dict:
         """Per energized island of ``state``: headroom kW, reference phase loading, agent share; once per

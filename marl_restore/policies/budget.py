@@ -38,30 +38,6 @@ RISE = 0.003  # the smallest rise of the output fraction an estimate is taken fr
 ISLAND_MARGIN = 0.0  # with the island's broadcast: losses are left to the execution check
 
 
-class OwnLayout:
-    """Each agent's own breakers as its operator knows them (:meth:`Observer.parents`): which hangs behind which."""
-
-    def __init__(self, env):
-        self.parent = {g: env.observer.parents(g) for g in env.group_names}
-        self.children = {g: [[c for c, p in enumerate(ps) if p == i] for i in range(len(ps))]
-                         for g, ps in self.parent.items()}
-
-    def energizes(self, group: str, status, values, i: int):
-        """``values`` (per own breaker's section: a number, or a row such as per-phase kVA) summed over what
-        a close of own breaker ``i`` energizes: 0 behind an open own breaker, else its section and what
-        hangs on it through closed own breakers."""
-        parent = self.parent[group][i]
-        total = values[i] * 0
-        if parent >= 0 and not status[parent]:
-            return total
-        stack = [i]
-        while stack:
-            j = stack.pop()
-            total = total + values[j]
-            stack += [c for c in self.children[group][j] if status[c]]
-        return total
-
-
 class LocalBudget(Screen):
     """``choose`` with the screen: the closes that would not fit are added to its banned actions."""
 
@@ -74,7 +50,7 @@ class LocalBudget(Screen):
         grid = env.grid
         self.rating = {g: grid.base_der_kw[d] / max(float(grid.base_der_kw[d].sum()), 1e-9)
                        for g, d in env.observer.group_ders.items()}  # per own DER, over the group's rating
-        self.layout = OwnLayout(env)
+        self.layout = env.observer.layout
         self.reset()
 
     def reset(self) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError
-from .budget import OwnLayout
+from ..env.observations import phase_current_after, reference_phasors
 from .execution import Choose, Screen
 
 UNBALANCE = 1e-3  # relative spread of a unit's phase powers above which it carries its island's unbalance
@@ -50,7 +50,7 @@ class PhaseScreen(Screen):
         self.flows = grid.base_section_phase_power()  # kVA per section and phase
         behind = np.array([far for _, far in grid.breaker_sections])
         self.group_behind = {g: behind[b] for g, b in env.group_breakers.items()}
-        self.layout = OwnLayout(env)
+        self.layout = env.observer.layout
         self._units: tuple = (None, None)  # (state, per own DER: its reference phasors or None)
         self.refresh()
 
@@ -71,10 +71,10 @@ class PhaseScreen(Screen):
 
     def _reference(self, result, d: int):
         """(phase voltages, injected currents) of DER ``d`` when it carries its island's unbalance, else None."""
-        if not result.der_phase_volts or len(result.der_phase_volts[d]) < 6:
+        phasors = reference_phasors(result, d)
+        if phasors is None:
             return None
-        v, c = np.asarray(result.der_phase_volts[d][:6]), np.asarray(result.der_phase_amps[d][:6])
-        v, amps = v[0::2] + 1j * v[1::2], -(c[0::2] + 1j * c[1::2])  # the current it injects
+        v, amps = phasors
         power = v * np.conj(amps)
         if not np.all(np.abs(v) > 0) or np.max(np.abs(power - power.mean())) <= UNBALANCE * abs(power.mean()):
             return None  # dead, or balanced
@@ -109,8 +109,7 @@ class PhaseScreen(Screen):
         own_share = None if self.island else self._own_share(group, observation)
         for d, (v, amps) in references:
             share = self._island_share(d, ders) if self.island else own_share
-            unbalanced = added - (1.0 - share) * added.sum(axis=1, keepdims=True) / 3
-            after = np.abs(amps[None, :] + np.conj(unbalanced * 1000.0 / v[None, :])).max(axis=1)
+            after = phase_current_after(v[None, :], amps[None, :], added, share).max(axis=1)
             over |= {2 * i for i, a in zip(closes, after) if a > grid.der_rated_amps[d] * tol}
         return over
 

@@ -41,9 +41,9 @@ def test_an_agent_hears_only_its_own_microgrid_and_island(isolated, communicatio
     env = RestorationEnv(isolated, observation="local", communication=communication)
     state = isolated.post_outage_state
     assert len(env.observer.islands(state)) == 5
-    extra = MESSAGES if communication == "island" else 0
+    extra = lambda g: len(env.group_breakers[g]) + MESSAGES if communication == "island" else 0
     for g in env.group_names:
-        assert env.observer.size(g) == 4 * len(env.group_breakers[g]) + 3 * len(env.observer.group_ders[g]) + extra
+        assert env.observer.size(g) == 4 * len(env.group_breakers[g]) + 3 * len(env.observer.group_ders[g]) + extra(g)
     before = observations(env, state)
     after = observations(env, first_close(env, "mg2", state))
     for g in env.group_names:  # mg2's close changes what mg2 hears and nothing any other microgrid hears

@@ -63,6 +63,30 @@ def test_the_microgrids_of_one_island_hear_the_same_messages():
     assert float(heard[0][0]) * own[0] == pytest.approx(float(heard[1][0]) * own[1], rel=1e-5) and float(heard[0][0]) > 0
 
 
+def test_the_phase_forecast_matches_the_power_flow_after_a_close():
+    """Each open breaker's forecast of the island reference's phase loading is what OpenDSS gives after
+    its close (IEEE13, every single close from the post-outage state and from one a close further)."""
+    env = RestorationEnv("ieee13", observation="local", communication="island")
+    g, observer = env.grid, env.observer
+    states = [g.post_outage_state, first_close(env, env.group_names[0], g.post_outage_state)]
+    checked = 0
+    for state in states:
+        result = g.evaluate(state)
+        for group in env.group_names:
+            label = observer.island_of(group, state)
+            forecast = observer.phase_forecast(group, state, result, label)
+            reference = g._energized_islands(state)[2][label]
+            n = len(env.group_breakers[group])
+            assert torch.allclose(observations(env, state)[group][-MESSAGES - n:-MESSAGES],
+                                  torch.tensor(forecast, dtype=torch.float32))
+            for i, b in enumerate(env.group_breakers[group]):
+                after = g.evaluate(tuple(1 if k == b else s for k, s in enumerate(state)))
+                if not state[b] and after.converged and after.restored_kw > result.restored_kw + 1e-6:
+                    assert forecast[i] == pytest.approx(after.der_phase_loading[reference], abs=0.02)
+                    checked += 1
+    assert checked >= 4
+
+
 def test_island_selection_switches_once_per_island():
     cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "train.eps_max=0.3", "train.eps_min=0.3"])
     env = RestorationEnv("ieee13", cfg.env, seed=0)

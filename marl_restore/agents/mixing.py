@@ -83,6 +83,8 @@ class MixingLearner:
             now["demo_island"] = torch.stack([batch[g, "demo_island"] for g in self.names], 1)
             now["demo_askable"] = torch.stack([F.pad(batch[g, "demo_askable"], (0, self.max_actions - a), value=False)
                                                for g, a in zip(self.names, self.n_actions)], 1)
+            now["demo_stays"] = torch.stack([F.pad(batch[g, "demo_stays"], (0, self.max_actions - a), value=False)
+                                             for g, a in zip(self.names, self.n_actions)], 1)
         return TensorDict({
             "agents": now,
             "next": TensorDict({"agents": nxt, "reward": batch["next", "reward"], "done": batch["next", "done"],
@@ -104,6 +106,8 @@ class MixingLearner:
         ``margin`` above every action any agent of that island could ask for (values comparable across
         agents, so the island's highest bid is the teacher's close)."""
         q = self.stacked(demo["agents", "observation"])  # [B, N, A]
+        stays = demo["agents", "demo_stays"]  # every agent has one: each breaker has a redundant action
+        q = q - torch.where(stays, q, -torch.inf).amax(-1, keepdim=True)  # what the island's bids compare
         action, island = demo["agents", "action"], demo["agents", "demo_island"]
         askable = demo["agents", "demo_askable"]
         chosen = q.gather(-1, action.unsqueeze(-1)).squeeze(-1)  # [B, N]

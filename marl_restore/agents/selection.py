@@ -76,9 +76,13 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             if exploring:
                 winner = exploring[int(torch.randint(len(exploring), (1,), generator=self.generator))]
             else:
-                winner = max(bidders, key=lambda g: (float(q[g][choices[g]]), -self.groups.index(g)))
+                winner = max(bidders, key=lambda g: (self._advantage(g, q[g], choices[g], state), -self.groups.index(g)))
             actions[winner] = choices[winner]
         return actions
+
+    def _advantage(self, group: str, q: torch.Tensor, action: int, state) -> float:
+        """The bid: the action's value over the agent's value of staying (the team's gain under VDN)."""
+        return float(q[action] - q[self.actions.stays(group, state)].max())
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if td.batch_dims:

@@ -40,6 +40,11 @@ class JointActions:
         mask[0::2] = torch.as_tensor(state)[self._breaker_index[group]] == 0
         return mask
 
+    def stays(self, group: str, state: Sequence[int] | torch.Tensor) -> torch.Tensor:
+        """Bool mask over the group's actions: the redundant ones (close a closed breaker, open an open one)."""
+        closed = torch.as_tensor(state)[self._breaker_index[group]] == 1
+        return torch.stack([closed, ~closed], -1).flatten()
+
     def stay(self, group: str, state: Sequence[int] | torch.Tensor) -> int:
         """A redundant action (changes nothing): valid whenever the current state is feasible."""
         return self.idle(group, int(state[self.group_breakers[group][0]]) == 1)

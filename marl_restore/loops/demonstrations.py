@@ -108,7 +108,7 @@ def askable(env: RestorationEnv, group: str) -> torch.Tensor:
 
 def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     """One teacher episode of ``env.horizon`` steps (TorchRL's ``rollout``, as a collector would return
-    it), plus ``(group, "demo_alternatives")``, ``(group, "demo_askable")`` and ``(group, "demo_island")``
+    it), plus ``(group, "demo_alternatives")``, ``(group, "demo_askable")``, ``(group, "demo_stays")`` and ``(group, "demo_island")``
     (the index of the agent's island in the step's state)."""
     td = env.reset()
     pending = teacher_order(cfg, env.grid)
@@ -120,6 +120,7 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
             td[g, "action"] = torch.tensor(a)
             td[g, "demo_alternatives"] = alternatives(env, g, a, joint)
             td[g, "demo_askable"] = askable(env, g)
+            td[g, "demo_stays"] = env.actions.stays(g, env.breaker_state)
             td[g, "demo_island"] = torch.tensor(island[g])
         return td
 

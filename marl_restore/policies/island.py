@@ -35,13 +35,14 @@ def best_bid(env, values: Values, group: str, observation: torch.Tensor, banned:
     something, else of its best close (staying never outbids restoring load; opening never replaces
     staying); None when it has neither."""
     q = values(group, observation).clone()
+    stay = float(q[env.actions.stays(group, state)].max())
     if banned:
         q[list(banned)] = -torch.inf
     action = int(q.argmax())
     if not env.actions.changes(group, action, state):
         q[~env.actions.closes(group, state)] = -torch.inf
         action = int(q.argmax())
-    return (float(q[action]), action) if torch.isfinite(q[action]) else None
+    return (float(q[action]) - stay, action) if torch.isfinite(q[action]) else None
 
 
 @torch.inference_mode()

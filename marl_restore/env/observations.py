@@ -171,6 +171,23 @@ class Observer:
         forecast = self.phase_forecast(group, state, result, label)
         return np.concatenate([forecast, [headroom / self._der_kw[group], loading, share]])
 
+    @property
+    def forecasts(self) -> bool:
+        """Whether the island's phase forecasts exist and screen closes (island, local, per-phase DER limits)."""
+        return hasattr(self, "_flows") and self.grid.spec.limits.der_rating == "per_phase"
+
+    def phase_fits(self, state, result: GridResult) -> np.ndarray:
+        """Per feeder breaker: False where closing it is forecast to overload its island reference's phase
+        (beyond ``limits.der_tolerance``); True for every other breaker."""
+        fits = np.ones(len(state), dtype=bool)
+        tol = 1.0 + self.grid.spec.limits.der_tolerance
+        for group in self.actions.group_names:
+            label = self.island_of(group, state)
+            if label is not None:
+                breakers = self.actions.group_breakers[group]
+                fits[breakers] = self.phase_forecast(group, state, result, label) <= tol
+        return fits
+
     def phase_forecast(self, group: str, state, result: GridResult, label: int) -> np.ndarray:
         """Per own breaker: the island reference's largest phase current after closing it, over its rated
         phase current (module docstring); its present loading for a closed breaker or one that adds nothing."""

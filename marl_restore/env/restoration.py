@@ -174,6 +174,8 @@ class RestorationEnv(EnvBase):
                                 for i, s in enumerate(state)], dtype=bool)
         else:
             flip_ok = self.grid.flips_within_budget(state)
+            if self.observer.forecasts:  # the island's phase forecast screens the closes too
+                flip_ok &= self.observer.phase_fits(state, self.grid.evaluate(state))
         return np.stack([closed | flip_ok, ~closed | flip_ok], axis=1).reshape(-1)
 
     def action_masks(self, state: Sequence[int] | torch.Tensor | None = None) -> dict[str, torch.Tensor]:

@@ -57,6 +57,8 @@ def execute_island(env, values: Values, fresh: bool = True, seed: int = 0) -> di
 
     def never(state) -> dict[str, set[int]]:  # per agent: own service flags, the opening rule, the island budget
         fits, out = grid.flips_within_budget(state), {}
+        if env.observer.forecasts:
+            fits &= env.observer.phase_fits(state, current)
         for g, breakers in env.group_breakers.items():
             out[g] = {2 * i + int(state[b]) for i, b in enumerate(breakers) if not fits[b]}
             out[g] |= {2 * i for i, b in enumerate(breakers) if b in grid.forbidden}

@@ -37,6 +37,7 @@ from ..grid import GridResult, RestorationGrid
 from .actions import JointActions
 
 KINDS = ("paper", "local")
+FORECAST_MARGIN = 0.05  # above the phase forecast's errors: a close forecast above the limit by more surely fails
 MESSAGES = 3  # per agent and step under communication=island: island budget headroom, reference phase loading, agent share
 
 
@@ -178,9 +179,9 @@ class Observer:
 
     def phase_fits(self, state, result: GridResult) -> np.ndarray:
         """Per feeder breaker: False where closing it is forecast to overload its island reference's phase
-        (beyond ``limits.der_tolerance``); True for every other breaker."""
+        (beyond ``limits.der_tolerance`` and :data:`FORECAST_MARGIN`); True for every other breaker."""
         fits = np.ones(len(state), dtype=bool)
-        tol = 1.0 + self.grid.spec.limits.der_tolerance
+        tol = 1.0 + self.grid.spec.limits.der_tolerance + FORECAST_MARGIN
         for group in self.actions.group_names:
             label = self.island_of(group, state)
             if label is not None:

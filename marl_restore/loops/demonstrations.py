@@ -118,6 +118,7 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
         island = {g: k for k, members in enumerate(env.observer.islands(env.breaker_state)) for g in members}
         for g, a in joint.items():
             td[g, "action"] = torch.tensor(a)
+            td[g, "action_mask"][a] = True  # the teacher's move passed the power flow, whatever a screen says
             td[g, "demo_alternatives"] = alternatives(env, g, a, joint)
             td[g, "demo_askable"] = askable(env, g)
             td[g, "demo_stays"] = env.actions.stays(g, env.breaker_state)

@@ -102,9 +102,9 @@ class MixingLearner:
         self.demos.extend(steps)
 
     def island_margin(self, demo: TensorDictBase) -> torch.Tensor:
-        """The centralized large-margin loss: where the teacher's close is an agent's, it must score
-        ``margin`` above every action any agent of that island could ask for (values comparable across
-        agents, so the island's highest bid is the teacher's close)."""
+        """The centralized large-margin loss: where the teacher's close is an agent's, its advantage over
+        staying must be ``margin`` above that of every action any agent of that island could ask for (the
+        island's bids compare advantages, so its highest bid is the teacher's close)."""
         q = self.stacked(demo["agents", "observation"])  # [B, N, A]
         stays = demo["agents", "demo_stays"]  # every agent has one: each breaker has a redundant action
         q = q - torch.where(stays, q, -torch.inf).amax(-1, keepdim=True)  # what the island's bids compare

@@ -9,7 +9,7 @@ valid whenever the current state is), so the loop ends. The stored action is the
 With ``islands`` (``env.communication=island``), as execution does (:mod:`marl_restore.policies.island`),
 each electrical island switches once per step: a greedy agent's choice is its best valid action, or its
 best valid close when that action is to stay (as execution bids); of the island's agents whose choice switches
-something, the one with the highest Q-value of its choice (an exploring one, uniformly, when any
+something, the one whose choice's Q-value is highest over its value of staying (an exploring one, uniformly, when any
 explores); the others stay. The repair then drops a random switching agent's choice and bids again.
 """
 

@@ -155,6 +155,28 @@ def test_staying_never_outbids_a_close_in_execution_and_selection():
     assert len(moving) == 1 and int(td[moving[0], "action"]) % 2 == 0  # one close, though staying scores higher
 
 
+def test_the_island_bids_advantages_over_staying():
+    """mg1's values are all higher than mg2's, but mg2's best close gains more over its staying: mg2
+    switches, in execution and in training's greedy selection (raw values would let mg1 switch)."""
+    cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "env.opening=false",
+                   "train.eps_max=0", "train.eps_min=0"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    state = env.grid.post_outage_state
+    mg1, mg2 = env.group_names
+    bids = {mg1: torch.full((env.n_actions[mg1],), 10.0), mg2: torch.full((env.n_actions[mg2],), 1.0)}
+    bids[mg1][0::2] += 0.1  # every mg1 close gains 0.1 over its staying
+    close = next(i for i, b in enumerate(env.group_breakers[mg2]) if b not in env.grid.forbidden
+                 and env.grid.is_feasible(tuple(1 if k == b else s for k, s in enumerate(state))))
+    bids[mg2][2 * close] += 1.0
+    out = execute_island(env, lambda g, obs: bids[g])
+    assert out["sequence"][0]["actions"][mg2] == f"close {env.grid.breaker_names[env.group_breakers[mg2][close]]}"
+    selector, td = make_selector(env, cfg, seed=1), env.reset()
+    for g in env.group_names:
+        td[g, "action_value"] = bids[g]
+    selector(td)
+    assert int(td[mg2, "action"]) == 2 * close and not env.actions.changes(mg1, int(td[mg1, "action"]), state)
+
+
 @pytest.mark.parametrize("overrides, problem", [
     (["env.communication=island"], "env.observation=local"),
     (["env.communication=island", "env.observation=local", "env.mask_check=budget", "execution=turns"], "execution.turns"),

@@ -9,7 +9,7 @@ valid whenever the current state is), so the loop ends. The stored action is the
 With ``islands`` (``env.communication=island``), as execution does (:mod:`marl_restore.policies.island`),
 each electrical island switches once per step: a greedy agent's choice is its best valid action, or its
 best valid close when that action is to stay (as execution bids); of the island's agents whose choice switches
-something, the one with the highest Q-value of its choice (an exploring one, uniformly, when any
+something, the one whose choice's Q-value is highest over its value of staying (an exploring one, uniformly, when any
 explores); the others stay. The repair then drops a random switching agent's choice and bids again.
 """
 
@@ -76,9 +76,13 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             if exploring:
                 winner = exploring[int(torch.randint(len(exploring), (1,), generator=self.generator))]
             else:
-                winner = max(bidders, key=lambda g: (float(q[g][choices[g]]), -self.groups.index(g)))
+                winner = max(bidders, key=lambda g: (self._advantage(g, q[g], choices[g], state), -self.groups.index(g)))
             actions[winner] = choices[winner]
         return actions
+
+    def _advantage(self, group: str, q: torch.Tensor, action: int, state) -> float:
+        """The bid: the action's value over the agent's value of staying (the team's gain under VDN)."""
+        return float(q[action] - q[self.actions.stays(group, state)].max())
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if td.batch_dims:

@@ -7,7 +7,8 @@ its own observation (which holds the island's messages, :mod:`marl_restore.env.o
 those it has not been refused and the island's budget admits (the closes whose demand behind them
 fits the headroom message: the exact budget screen, the mask training ran with), and bids
 the value of its best action when that switches something, else of its best close (staying never
-outbids a close: restorable load is not left dark while a member can still close one); the highest
+outbids a close: restorable load is not left dark while a member can still close one), less its
+value of staying (under VDN's sum, the best joint action with one member switching); the highest
 bid switches, after a power-flow check of that island's switching (islands are electrically
 apart, so each is checked on its own). A refused action is banned for its agent until the state
 changes. Messages per step: the island's :data:`~marl_restore.env.observations.MESSAGES` aggregates to
@@ -31,17 +32,18 @@ Values = Callable[[str, torch.Tensor], torch.Tensor]  # (group, observation) -> 
 
 
 def best_bid(env, values: Values, group: str, observation: torch.Tensor, banned: set[int], state) -> tuple[float, int] | None:
-    """The group's bid: (value, action) of its best action not ``banned`` when that action switches
+    """The group's bid: (advantage over staying, action) of its best action not ``banned`` when that action switches
     something, else of its best close (staying never outbids restoring load; opening never replaces
     staying); None when it has neither."""
     q = values(group, observation).clone()
+    stay = float(q[env.actions.stays(group, state)].max())
     if banned:
         q[list(banned)] = -torch.inf
     action = int(q.argmax())
     if not env.actions.changes(group, action, state):
         q[~env.actions.closes(group, state)] = -torch.inf
         action = int(q.argmax())
-    return (float(q[action]), action) if torch.isfinite(q[action]) else None
+    return (float(q[action]) - stay, action) if torch.isfinite(q[action]) else None
 
 
 @torch.inference_mode()
@@ -56,6 +58,8 @@ def execute_island(env, values: Values, fresh: bool = True, seed: int = 0) -> di
 
     def never(state) -> dict[str, set[int]]:  # per agent: own service flags, the opening rule, the island budget
         fits, out = grid.flips_within_budget(state), {}
+        if env.observer.forecasts:
+            fits &= env.observer.phase_fits(state, current)
         for g, breakers in env.group_breakers.items():
             out[g] = {2 * i + int(state[b]) for i, b in enumerate(breakers) if not fits[b]}
             out[g] |= {2 * i for i, b in enumerate(breakers) if b in grid.forbidden}

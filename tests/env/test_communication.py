@@ -41,9 +41,9 @@ def test_an_agent_hears_only_its_own_microgrid_and_island(isolated, communicatio
     env = RestorationEnv(isolated, observation="local", communication=communication)
     state = isolated.post_outage_state
     assert len(env.observer.islands(state)) == 5
-    extra = MESSAGES if communication == "island" else 0
+    extra = lambda g: len(env.group_breakers[g]) + MESSAGES if communication == "island" else 0
     for g in env.group_names:
-        assert env.observer.size(g) == 4 * len(env.group_breakers[g]) + 3 * len(env.observer.group_ders[g]) + extra
+        assert env.observer.size(g) == 4 * len(env.group_breakers[g]) + 3 * len(env.observer.group_ders[g]) + extra(g)
     before = observations(env, state)
     after = observations(env, first_close(env, "mg2", state))
     for g in env.group_names:  # mg2's close changes what mg2 hears and nothing any other microgrid hears
@@ -61,6 +61,30 @@ def test_the_microgrids_of_one_island_hear_the_same_messages():
     g = env.grid  # one island headroom in kW, heard by each in its own DER kW rating
     own = [g.base_der_kw[env.observer.group_ders[k]].sum() for k in env.group_names]
     assert float(heard[0][0]) * own[0] == pytest.approx(float(heard[1][0]) * own[1], rel=1e-5) and float(heard[0][0]) > 0
+
+
+def test_the_phase_forecast_matches_the_power_flow_after_a_close():
+    """Each open breaker's forecast of the island reference's phase loading is what OpenDSS gives after
+    its close (IEEE13, every single close from the post-outage state and from one a close further)."""
+    env = RestorationEnv("ieee13", observation="local", communication="island")
+    g, observer = env.grid, env.observer
+    states = [g.post_outage_state, first_close(env, env.group_names[0], g.post_outage_state)]
+    checked = 0
+    for state in states:
+        result = g.evaluate(state)
+        for group in env.group_names:
+            label = observer.island_of(group, state)
+            forecast = observer.phase_forecast(group, state, result, label)
+            reference = g._energized_islands(state)[2][label]
+            n = len(env.group_breakers[group])
+            assert torch.allclose(observations(env, state)[group][-MESSAGES - n:-MESSAGES],
+                                  torch.tensor(forecast, dtype=torch.float32))
+            for i, b in enumerate(env.group_breakers[group]):
+                after = g.evaluate(tuple(1 if k == b else s for k, s in enumerate(state)))
+                if not state[b] and after.converged and after.restored_kw > result.restored_kw + 1e-6:
+                    assert forecast[i] == pytest.approx(after.der_phase_loading[reference], abs=0.02)
+                    checked += 1
+    assert checked >= 4
 
 
 def test_island_selection_switches_once_per_island():
@@ -129,6 +153,28 @@ def test_staying_never_outbids_a_close_in_execution_and_selection():
     selector(td)
     moving = [g for g in env.group_names if env.actions.changes(g, int(td[g, "action"]), env.breaker_state)]
     assert len(moving) == 1 and int(td[moving[0], "action"]) % 2 == 0  # one close, though staying scores higher
+
+
+def test_the_island_bids_advantages_over_staying():
+    """mg1's values are all higher than mg2's, but mg2's best close gains more over its staying: mg2
+    switches, in execution and in training's greedy selection (raw values would let mg1 switch)."""
+    cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "env.opening=false",
+                   "train.eps_max=0", "train.eps_min=0"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    state = env.grid.post_outage_state
+    mg1, mg2 = env.group_names
+    bids = {mg1: torch.full((env.n_actions[mg1],), 10.0), mg2: torch.full((env.n_actions[mg2],), 1.0)}
+    bids[mg1][0::2] += 0.1  # every mg1 close gains 0.1 over its staying
+    close = next(i for i, b in enumerate(env.group_breakers[mg2]) if b not in env.grid.forbidden
+                 and env.grid.is_feasible(tuple(1 if k == b else s for k, s in enumerate(state))))
+    bids[mg2][2 * close] += 1.0
+    out = execute_island(env, lambda g, obs: bids[g])
+    assert out["sequence"][0]["actions"][mg2] == f"close {env.grid.breaker_names[env.group_breakers[mg2][close]]}"
+    selector, td = make_selector(env, cfg, seed=1), env.reset()
+    for g in env.group_names:
+        td[g, "action_value"] = bids[g]
+    selector(td)
+    assert int(td[mg2, "action"]) == 2 * close and not env.actions.changes(mg1, int(td[mg1, "action"]), state)
 
 
 @pytest.mark.parametrize("overrides, problem", [

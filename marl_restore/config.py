@@ -55,6 +55,7 @@ class EnvConfig:
     observation: str = choice("paper", "local")
     reward: str = choice("level", "gain")
     communication: str = choice("none", "island")  # island: messages and bids within an electrical island
+    bids: str = choice("value", "advantage")  # under island: a member bids its action's value, or that over staying
 
 
 @dataclass

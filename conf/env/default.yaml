@@ -14,3 +14,5 @@ observation: paper       # paper: each agent sees its breakers' status | local: 
 communication: none      # none: each agent acts on its own microgrid's measurements | island: the microgrids
                          #   energized together share island aggregates and bid; the best bid of each island
                          #   switches (env.observation=local; docs/communication.md)
+bids: value              # read under island only: what a member bids: value: its best action's Q-value | advantage: that
+                         #   less its Q-value of staying (the team's gain under VDN's sum)

@@ -18,6 +18,7 @@ env:
   opening: false         # agents only close (restoration never sheds load)
   reward: gain           # each step rewards the increase of the restored share, so an episode's return is the final share
   communication: island  # island aggregates in the observation; one switching per island and step, by bids
+  bids: value            # each bid is the action value
 agent:
   network: breakers      # one MLP shared by an agent's breakers (agents/networks.py)
   algorithm: vdn         # TorchRL's QMixerLoss with VDNMixer over the agents' networks, plus the island margin

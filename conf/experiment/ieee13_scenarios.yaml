@@ -17,6 +17,7 @@ env:
   mask_check: budget     # the exact budget screen; the repair's joint OpenDSS check enforces the other limits
   opening: false         # agents only close: a learned policy can otherwise end on a close/open oscillation
   communication: island  # island aggregates in the observation; one switching per island and step, by bids
+  bids: advantage        # each bid is the action value less the agent's value of staying
 agent:
   network: breakers      # one MLP shared by an agent's breakers (agents/networks.py)
   algorithm: vdn         # TorchRL's QMixerLoss with VDNMixer over the agents' networks, plus the island margin

@@ -46,6 +46,7 @@ class MixingLearner:
 
     def __init__(self, agents, env, cfg: AgentConfig):
         self.agents, self.cfg, self.names = agents, cfg, [a.name for a in agents]
+        self.advantage = env.config.bids == "advantage"  # what the island's bids compare
         self.n_obs = [env.observation_spec[g, "observation"].shape[-1] for g in self.names]
         self.n_actions = [env.n_actions[g] for g in self.names]
         self.max_obs, self.max_actions = max(self.n_obs), max(self.n_actions)
@@ -102,12 +103,12 @@ class MixingLearner:
         self.demos.extend(steps)
 
     def island_margin(self, demo: TensorDictBase) -> torch.Tensor:
-        """The centralized large-margin loss: where the teacher's close is an agent's, its advantage over
-        staying must be ``margin`` above that of every action any agent of that island could ask for (the
-        island's bids compare advantages, so its highest bid is the teacher's close)."""
+        """The centralized large-margin loss: where the teacher's close is an agent's, its bid (its value, with
+        ``env.bids=advantage`` over staying) must be ``margin`` above that of every action any agent of that
+        island could ask for, so the island's highest bid is the teacher's close."""
         q = self.stacked(demo["agents", "observation"])  # [B, N, A]
-        stays = demo["agents", "demo_stays"]  # every agent has one: each breaker has a redundant action
-        q = q - torch.where(stays, q, -torch.inf).amax(-1, keepdim=True)  # what the island's bids compare
+        if self.advantage:  # every agent has a stay: each breaker has a redundant action
+            q = q - torch.where(demo["agents", "demo_stays"], q, -torch.inf).amax(-1, keepdim=True)
         action, island = demo["agents", "action"], demo["agents", "demo_island"]
         askable = demo["agents", "demo_askable"]
         chosen = q.gather(-1, action.unsqueeze(-1)).squeeze(-1)  # [B, N]

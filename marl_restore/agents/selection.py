@@ -9,7 +9,7 @@ valid whenever the current state is), so the loop ends. The stored action is the
 With ``islands`` (``env.communication=island``), as execution does (:mod:`marl_restore.policies.island`),
 each electrical island switches once per step: a greedy agent's choice is its best valid action, or its
 best valid close when that action is to stay (as execution bids); of the island's agents whose choice switches
-something, the one whose choice's Q-value is highest over its value of staying (an exploring one, uniformly, when any
+something, the one with the highest bid, its choice's Q-value (with ``env.bids=advantage`` less its value of staying; an exploring one, uniformly, when any
 explores); the others stay. The repair then drops a random switching agent's choice and bids again.
 """
 
@@ -40,12 +40,13 @@ class JointEpsilonGreedy(TensorDictModuleBase):
                  is_valid: Callable[[dict[str, int], torch.Tensor], bool] | None, *, seed: int = 0,
                  schedule: tuple[float, float, float] = (1.0, 1.0, 0.0),
                  islands: Callable[[torch.Tensor], list[list[str]]] | None = None,
-                 actions: JointActions | None = None):
+                 actions: JointActions | None = None, advantage: bool = False):
         """``schedule``: (eps_max, eps_min, decay) of :func:`epsilon`; ``step(episode)`` advances it;
         ``islands`` (state -> the groups of each island) with the env's ``actions`` (which actions switch or
-        close): one switching per island and step."""
+        close): one switching per island and step, the highest bid winning (with ``advantage``, bids are
+        Q-values less the agent's Q-value of staying)."""
         super().__init__()
-        self.islands, self.actions = islands, actions
+        self.islands, self.actions, self.advantage = islands, actions, advantage
         self.schedule = schedule
         self.groups = list(groups)
         self.in_keys = [(g, k) for g in self.groups for k in ("action_value", "action_mask")] + ["breaker_state"]
@@ -76,13 +77,13 @@ class JointEpsilonGreedy(TensorDictModuleBase):
             if exploring:
                 winner = exploring[int(torch.randint(len(exploring), (1,), generator=self.generator))]
             else:
-                winner = max(bidders, key=lambda g: (self._advantage(g, q[g], choices[g], state), -self.groups.index(g)))
+                winner = max(bidders, key=lambda g: (self._bid(g, q[g], choices[g], state), -self.groups.index(g)))
             actions[winner] = choices[winner]
         return actions
 
-    def _advantage(self, group: str, q: torch.Tensor, action: int, state) -> float:
-        """The bid: the action's value over the agent's value of staying (the team's gain under VDN)."""
-        return float(q[action] - q[self.actions.stays(group, state)].max())
+    def _bid(self, group: str, q: torch.Tensor, action: int, state) -> float:
+        """The action's value, with ``advantage`` over the agent's value of staying (the team's gain under VDN)."""
+        return float(q[action] - q[self.actions.stays(group, state)].max()) if self.advantage else float(q[action])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         if td.batch_dims:

@@ -37,7 +37,7 @@ def make_selector(env, cfg: Config, seed: int) -> JointEpsilonGreedy:
     return JointEpsilonGreedy(env.group_names, env.actions.stay, repair, seed=seed,
                               schedule=(tcfg.eps_max, tcfg.eps_min, tcfg.eps_decay),
                               islands=env.observer.islands if island else None,
-                              actions=env.actions if island else None)
+                              actions=env.actions if island else None, advantage=env.config.bids == "advantage")
 
 
 STATE = "selector_state"

@@ -7,8 +7,9 @@ its own observation (which holds the island's messages, :mod:`marl_restore.env.o
 those it has not been refused and the island's budget admits (the closes whose demand behind them
 fits the headroom message: the exact budget screen, the mask training ran with), and bids
 the value of its best action when that switches something, else of its best close (staying never
-outbids a close: restorable load is not left dark while a member can still close one), less its
-value of staying (under VDN's sum, the best joint action with one member switching); the highest
+outbids a close: restorable load is not left dark while a member can still close one), with
+``env.bids=advantage`` less its value of staying (under VDN's sum, the best joint action with one
+member switching); the highest
 bid switches, after a power-flow check of that island's switching (islands are electrically
 apart, so each is checked on its own). A refused action is banned for its agent until the state
 changes. Messages per step: the island's :data:`~marl_restore.env.observations.MESSAGES` aggregates to
@@ -32,11 +33,11 @@ Values = Callable[[str, torch.Tensor], torch.Tensor]  # (group, observation) -> 
 
 
 def best_bid(env, values: Values, group: str, observation: torch.Tensor, banned: set[int], state) -> tuple[float, int] | None:
-    """The group's bid: (advantage over staying, action) of its best action not ``banned`` when that action switches
+    """The group's bid: (value, with ``env.bids=advantage`` over staying; action) of its best action not ``banned`` when that action switches
     something, else of its best close (staying never outbids restoring load; opening never replaces
     staying); None when it has neither."""
     q = values(group, observation).clone()
-    stay = float(q[env.actions.stays(group, state)].max())
+    stay = float(q[env.actions.stays(group, state)].max()) if env.config.bids == "advantage" else 0.0
     if banned:
         q[list(banned)] = -torch.inf
     action = int(q.argmax())

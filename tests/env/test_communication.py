@@ -156,10 +156,10 @@ def test_staying_never_outbids_a_close_in_execution_and_selection():
 
 
 def test_the_island_bids_advantages_over_staying():
-    """mg1's values are all higher than mg2's, but mg2's best close gains more over its staying: mg2
-    switches, in execution and in training's greedy selection (raw values would let mg1 switch)."""
+    """``env.bids=advantage``: mg1's values are all higher than mg2's, but mg2's best close gains more over
+    its staying: mg2 switches, in execution and in training's greedy selection (values would let mg1 switch)."""
     cfg = compose(["env.observation=local", "env.communication=island", "env.mask_check=budget", "env.opening=false",
-                   "train.eps_max=0", "train.eps_min=0"])
+                   "env.bids=advantage", "train.eps_max=0", "train.eps_min=0"])
     env = RestorationEnv("ieee13", cfg.env, seed=0)
     state = env.grid.post_outage_state
     mg1, mg2 = env.group_names

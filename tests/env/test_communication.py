@@ -9,9 +9,10 @@ import torch
 from marl_restore.agents import make_agents
 from marl_restore.config import compose
 from marl_restore.env import RestorationEnv
-from marl_restore.env.observations import MESSAGES
+from marl_restore.env.observations import FORECAST_MARGIN, MESSAGES
 from marl_restore.grid import RestorationGrid
 from marl_restore.loops.collection import make_selector
+from marl_restore.loops.demonstrations import demonstrations
 from marl_restore.policies.island import execute_island
 from marl_restore.policies.learned import LearnedPolicy
 
@@ -85,6 +86,34 @@ def test_the_phase_forecast_matches_the_power_flow_after_a_close():
                     assert forecast[i] == pytest.approx(after.der_phase_loading[reference], abs=0.02)
                     checked += 1
     assert checked >= 4
+
+
+def test_the_phase_screen_masks_the_closes_forecast_over_the_limit_and_admits_the_teachers():
+    """Training's mask under island drops each close whose phase forecast is over the reference's limit by
+    more than the margin (IEEE13, along a greedy restoration), and a teacher's move (checked in OpenDSS)
+    stays admitted by its step's mask."""
+    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=20"])
+    env = RestorationEnv("ieee13", cfg.env, seed=0)
+    g, observer = env.grid, env.observer
+    limit = 1 + g.spec.limits.der_tolerance + FORECAST_MARGIN
+    state, screened = g.post_outage_state, 0
+    for _ in range(6):
+        result, masks = g.evaluate(state), env.action_masks(state)
+        for group in env.group_names:
+            forecast = observer.phase_forecast(group, state, result, observer.island_of(group, state))
+            for i, b in enumerate(env.group_breakers[group]):
+                if not state[b] and forecast[i] > limit:
+                    assert not masks[group][2 * i]
+                    screened += 1
+        closes = [b for b in range(len(state)) if not state[b]
+                  and g.is_feasible(tuple(1 if k == b else s for k, s in enumerate(state)))]
+        if not closes:
+            break
+        state = tuple(1 if k == closes[0] else s for k, s in enumerate(state))
+    assert screened > 0
+    episodes = demonstrations(env, cfg)
+    for group in env.group_names:
+        assert episodes[group, "action_mask"].gather(-1, episodes[group, "action"].unsqueeze(-1)).all()
 
 
 def test_island_selection_switches_once_per_island():

@@ -37,7 +37,7 @@ from ..grid import GridResult, RestorationGrid
 from .actions import JointActions
 
 KINDS = ("paper", "local")
-FORECAST_MARGIN = 0.05  # above the phase forecast's errors: a close forecast above the limit by more surely fails
+FORECAST_MARGIN = 0.05  # the phase screen's margin over the DER tolerance (the forecast is a linear estimate)
 MESSAGES = 3  # per agent and step under communication=island: island budget headroom, reference phase loading, agent share
 
 
@@ -124,6 +124,7 @@ class Observer:
             self._fixed[group] = np.concatenate([self._out[b], self._demand[b] / self._der_kw[group], self._weight[b],
                                                  self._available[d]])
         self._measured = (None, None, None)  # (result, every DER's output fraction, its phase loading)
+        self._forecasts = (None, None, {})  # (result, state, per group its phase forecast)
         if hasattr(self, "_flows"):  # the active scenario's per-phase demand: base flows scaled by section demand
             kw = np.bincount(g.load_section, weights=g.load_rated_kw, minlength=g.n_sections)
             scale = np.divide(kw, self._base_kw, out=np.zeros_like(kw), where=self._base_kw > 0)
@@ -191,7 +192,17 @@ class Observer:
 
     def phase_forecast(self, group: str, state, result: GridResult, label: int) -> np.ndarray:
         """Per own breaker: the island reference's largest phase current after closing it, over its rated
-        phase current (module docstring); its present loading for a closed breaker or one that adds nothing."""
+        phase current (module docstring); its present loading for a closed breaker or one that adds nothing.
+        Once per group, state and solve: the observation and training's mask ask for the same."""
+        key = tuple(int(s) for s in state)
+        if self._forecasts[0] is not result or self._forecasts[1] != key:
+            self._forecasts = (result, key, {})
+        known = self._forecasts[2]
+        if group not in known:
+            known[group] = self._forecast(group, key, result, label)
+        return known[group]
+
+    def _forecast(self, group: str, state, result: GridResult, label: int) -> np.ndarray:
         g = self.grid
         _, members, reference = g._energized_islands(state)
         d = reference[label]

@@ -47,6 +47,7 @@ class MixingLearner:
     def __init__(self, agents, env, cfg: AgentConfig):
         self.agents, self.cfg, self.names = agents, cfg, [a.name for a in agents]
         self.advantage = env.config.bids == "advantage"  # what the island's bids compare
+        self.actions = env.actions
         self.n_obs = [env.observation_spec[g, "observation"].shape[-1] for g in self.names]
         self.n_actions = [env.n_actions[g] for g in self.names]
         self.max_obs, self.max_actions = max(self.n_obs), max(self.n_actions)
@@ -84,8 +85,8 @@ class MixingLearner:
             now["demo_island"] = torch.stack([batch[g, "demo_island"] for g in self.names], 1)
             now["demo_askable"] = torch.stack([F.pad(batch[g, "demo_askable"], (0, self.max_actions - a), value=False)
                                                for g, a in zip(self.names, self.n_actions)], 1)
-            now["demo_stays"] = torch.stack([F.pad(batch[g, "demo_stays"], (0, self.max_actions - a), value=False)
-                                             for g, a in zip(self.names, self.n_actions)], 1)
+            now["stays"] = torch.stack([F.pad(self.actions.stays(g, batch["breaker_state"]), (0, self.max_actions - a),
+                                              value=False) for g, a in zip(self.names, self.n_actions)], 1)
         return TensorDict({
             "agents": now,
             "next": TensorDict({"agents": nxt, "reward": batch["next", "reward"], "done": batch["next", "done"],
@@ -108,7 +109,7 @@ class MixingLearner:
         island could ask for, so the island's highest bid is the teacher's close."""
         q = self.stacked(demo["agents", "observation"])  # [B, N, A]
         if self.advantage:  # every agent has a stay: each breaker has a redundant action
-            q = q - torch.where(demo["agents", "demo_stays"], q, -torch.inf).amax(-1, keepdim=True)
+            q = q - torch.where(demo["agents", "stays"], q, -torch.inf).amax(-1, keepdim=True)
         action, island = demo["agents", "action"], demo["agents", "demo_island"]
         askable = demo["agents", "demo_askable"]
         chosen = q.gather(-1, action.unsqueeze(-1)).squeeze(-1)  # [B, N]

@@ -41,9 +41,10 @@ class JointActions:
         return mask
 
     def stays(self, group: str, state: Sequence[int] | torch.Tensor) -> torch.Tensor:
-        """Bool mask over the group's actions: the redundant ones (close a closed breaker, open an open one)."""
-        closed = torch.as_tensor(state)[self._breaker_index[group]] == 1
-        return torch.stack([closed, ~closed], -1).flatten()
+        """Bool mask over the group's actions: the redundant ones (close a closed breaker, open an open one);
+        ``state`` may be a batch of states [..., breakers]."""
+        closed = torch.as_tensor(state)[..., self._breaker_index[group]] == 1
+        return torch.stack([closed, ~closed], -1).flatten(-2)
 
     def stay(self, group: str, state: Sequence[int] | torch.Tensor) -> int:
         """A redundant action (changes nothing): valid whenever the current state is feasible."""

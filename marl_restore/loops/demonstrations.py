@@ -108,7 +108,7 @@ def askable(env: RestorationEnv, group: str) -> torch.Tensor:
 
 def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
     """One teacher episode of ``env.horizon`` steps (TorchRL's ``rollout``, as a collector would return
-    it), plus ``(group, "demo_alternatives")``, ``(group, "demo_askable")``, ``(group, "demo_stays")`` and ``(group, "demo_island")``
+    it), plus ``(group, "demo_alternatives")``, ``(group, "demo_askable")`` and ``(group, "demo_island")``
     (the index of the agent's island in the step's state)."""
     td = env.reset()
     pending = teacher_order(cfg, env.grid)
@@ -121,7 +121,6 @@ def demonstration(env: RestorationEnv, cfg: Config) -> TensorDictBase:
             td[g, "action_mask"][a] = True  # the teacher's move passed the power flow, whatever a screen says
             td[g, "demo_alternatives"] = alternatives(env, g, a, joint)
             td[g, "demo_askable"] = askable(env, g)
-            td[g, "demo_stays"] = env.actions.stays(g, env.breaker_state)
             td[g, "demo_island"] = torch.tensor(island[g])
         return td
 

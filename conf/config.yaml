@@ -101,8 +101,8 @@ optimum:
     gap: 1.0e-4      # relative gap (bound - answer) / bound at which the answer counts as optimal
     time_limit: 900  # seconds for the whole proof loop; when it ends first the status is "bounded"
     max_rounds: 5000 # MILP solve + OpenDSS check rounds, the same cap (highs only)
-    solver: highs    # highs: rounds of fresh HiGHS solves, each candidate checked and cut | scip: one SCIP
-                     #   branch-and-cut tree per island, the OpenDSS check a lazy constraint (same rows and cuts)
+    solver: scip     # scip: one SCIP branch-and-cut tree per island, the OpenDSS check a lazy constraint |
+                     #   highs: rounds of fresh HiGHS solves, each candidate checked and cut (same rows and cuts)
   workers: 1         # processes solving per-scenario optima at once (optimum.parallel.fill_optima; spawned, one grid each)
 
 map:

@@ -56,7 +56,6 @@ class EnvConfig:
     reward: str = choice("level", "gain")
     communication: str = choice("none", "island")  # island: messages and bids within an electrical island
     bids: str = choice("value", "advantage")  # under island: a member bids its action's value, or that over staying
-    forecast_screen: bool = MISSING  # under island: closes forecast over the reference's phase rating not asked
 
 
 @dataclass

@@ -14,8 +14,5 @@ observation: paper       # paper: each agent sees its breakers' status | local: 
 communication: none      # none: each agent acts on its own microgrid's measurements | island: the microgrids
                          #   energized together share island aggregates and bid; the best bid of each island
                          #   switches (env.observation=local; docs/communication.md)
-forecast_screen: true    # read under island only (per-phase DER limits): a close whose phase forecast exceeds the
-                         #   reference unit's rated phase current (beyond the DER tolerance and FORECAST_MARGIN) is
-                         #   not asked, in the bids and in training's mask
 bids: value              # read under island only: what a member bids: value: its best action's Q-value | advantage: that
                          #   less its Q-value of staying (the team's gain under VDN's sum)

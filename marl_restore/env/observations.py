@@ -83,9 +83,8 @@ class OwnLayout:
 
 class Observer:
     def __init__(self, grid: RestorationGrid, actions: JointActions, kind: str, group_ders: dict[str, list[int]],
-                 communication: str = "none", forecast_screen: bool = True):
+                 communication: str = "none"):
         self.grid, self.actions, self.kind, self.communication = grid, actions, kind, communication
-        self.forecast_screen = forecast_screen
         self.group_ders = group_ders
         self._der_kw = {g: max(float(grid.base_der_kw[d].sum()), 1e-9) for g, d in group_ders.items()}
         self.weight_scale = max(float(grid.base_load_weight.max()), 1.0)  # weights are observed over it
@@ -176,9 +175,8 @@ class Observer:
 
     @property
     def forecasts(self) -> bool:
-        """Whether the island's phase forecasts exist and screen closes (island, local, per-phase DER limits,
-        ``env.forecast_screen``)."""
-        return self.forecast_screen and hasattr(self, "_flows") and self.grid.spec.limits.der_rating == "per_phase"
+        """Whether the island's phase forecasts exist and screen closes (island, local, per-phase DER limits)."""
+        return hasattr(self, "_flows") and self.grid.spec.limits.der_rating == "per_phase"
 
     def phase_fits(self, state, result: GridResult) -> np.ndarray:
         """Per feeder breaker: False where closing it is forecast to overload its island reference's phase

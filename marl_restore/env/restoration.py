@@ -127,8 +127,7 @@ class RestorationEnv(EnvBase):
         der_index = {name: i for i, name in enumerate(g.der_names)}
         group_ders = ({CENTRAL: list(range(len(g.der_names)))} if self.single_agent else
                       {mg.name: [der_index[d] for d in mg.ders] for mg in g.spec.microgrids})
-        self.observer = Observer(g, self.actions, config.observation, group_ders, config.communication,
-                                 config.forecast_screen)
+        self.observer = Observer(g, self.actions, config.observation, group_ders, config.communication)
         self._reward_total = g.total_weighted
         self.group_breakers, self.group_names = self.actions.group_breakers, self.actions.group_names
         self.n_actions = self.actions.n_actions

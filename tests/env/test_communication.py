@@ -88,24 +88,22 @@ def test_the_phase_forecast_matches_the_power_flow_after_a_close():
     assert checked >= 4
 
 
-@pytest.mark.parametrize("screen", [True, False])
-def test_the_phase_screen_masks_the_closes_forecast_over_the_limit_and_admits_the_teachers(screen):
+def test_the_phase_screen_masks_the_closes_forecast_over_the_limit_and_admits_the_teachers():
     """Training's mask under island drops each close whose phase forecast is over the reference's limit by
     more than the margin (IEEE13, along a greedy restoration), and a teacher's move (checked in OpenDSS)
-    stays admitted by its step's mask; with ``env.forecast_screen=false`` the budget alone decides."""
-    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=20", f"env.forecast_screen={screen}"])
+    stays admitted by its step's mask."""
+    cfg = compose(["+experiment=ieee13_scenarios", "train.demonstrations=20"])
     env = RestorationEnv("ieee13", cfg.env, seed=0)
     g, observer = env.grid, env.observer
     limit = 1 + g.spec.limits.der_tolerance + FORECAST_MARGIN
     state, screened = g.post_outage_state, 0
     for _ in range(6):
         result, masks = g.evaluate(state), env.action_masks(state)
-        fits = g.flips_within_budget(state)
         for group in env.group_names:
             forecast = observer.phase_forecast(group, state, result, observer.island_of(group, state))
             for i, b in enumerate(env.group_breakers[group]):
                 if not state[b] and forecast[i] > limit:
-                    assert bool(masks[group][2 * i]) == (not screen and bool(fits[b]))
+                    assert not masks[group][2 * i]
                     screened += 1
         closes = [b for b in range(len(state)) if not state[b]
                   and g.is_feasible(tuple(1 if k == b else s for k, s in enumerate(state)))]
